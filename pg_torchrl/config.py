@@ -1,0 +1,222 @@
+"""Typed schemas for the YAML configs in ``configs/`` and their validation.
+
+A config file is merged onto :class:`TrainConfig` with OmegaConf (Hydra's config library), then
+``key=value`` overrides on top, so an unknown key or a value of the wrong type fails at once naming the
+key. :func:`validate` then checks the values: choices, ranges, the env id and its action space.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+import gymnasium as gym
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from pg_torchrl.envs import check_env_id
+
+__all__ = ["TrainConfig", "ConfigError", "load_config", "validate", "to_dict", "from_dict"]
+
+ALGORITHMS = ("reinforce",)
+ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
+LOGGERS = ("csv", "tensorboard", "none")
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown, of the wrong type or out of range."""
+
+
+@dataclass
+class EnvConfig:
+    id: str = "CartPole-v1"  # gymnasium id
+    num_envs: int = 8  # envs stepped together by the collector (one vectorized env, one process)
+    normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
+
+
+@dataclass
+class CollectorConfig:
+    frames_per_batch: int = 4000  # env steps per iteration, over all envs
+    total_frames: int = 200_000  # training budget in env steps
+
+
+@dataclass
+class EstimatorConfig:
+    name: str = "reward_to_go"  # reward_to_go | full_return | n_step | gae
+    gamma: float = 0.99
+    n: int = 5  # n_step horizon
+    lmbda: float = 0.95  # gae λ
+    normalize_advantage: bool = False  # standardize advantages over each batch
+
+
+@dataclass
+class ModelConfig:
+    hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
+    activation: str = "tanh"  # tanh | relu | elu
+    critic: bool = False  # learn V_φ (a baseline for REINFORCE)
+    continuous_distribution: str = "tanh_normal"  # tanh_normal | normal (Box actions)
+    init_log_std: float = 0.0
+
+
+@dataclass
+class LossConfig:
+    entropy_coeff: float = 0.0
+    critic_coeff: float = 1.0
+    loss_critic_type: str = "l2"  # l2 | smooth_l1 | l1
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 1.0e-2  # Adam, actor
+    critic_lr: Optional[float] = None  # Adam, critic (None: same as lr)
+    adam_eps: float = 1.0e-8
+    max_grad_norm: Optional[float] = 1.0  # gradient clipping by global norm (None: off)
+    epochs: int = 1  # passes over each batch
+    num_minibatches: int = 1  # minibatches per pass (through the ReplayBuffer when > 1)
+
+
+@dataclass
+class EvalConfig:
+    interval: int = 10  # evaluate every k iterations (0: only at the end)
+    episodes: int = 10  # deterministic episodes per evaluation, true env return
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"  # csv | tensorboard | none
+    run_dir: str = "runs"  # runs go to <run_dir>/<name>
+    name: Optional[str] = None  # default: <algorithm>_<env>_<estimator>_s<seed>_<time>
+    checkpoint_interval: int = 10  # iterations between checkpoints (0: only at the end)
+    progress: bool = True  # tqdm progress bar
+
+
+@dataclass
+class TrainConfig:
+    algorithm: str = "reinforce"
+    seed: int = 0
+    device: str = "cpu"
+    num_threads: int = 1  # torch intra-op threads (small nets: 1 is fastest on 2 cores)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
+def _merge(base: DictConfig, other: Any, source: str) -> DictConfig:
+    try:
+        return OmegaConf.merge(base, other)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        msg = str(err).split("\n")[0]
+        raise ConfigError(f"{source}: {msg}" + (f" (key: {key})" if key else "")) from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
+    """Load a YAML config onto the schema, apply ``key=value`` overrides, validate; returns a TrainConfig."""
+    cfg = OmegaConf.structured(TrainConfig)
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"config file {str(path)!r} does not exist")
+        try:
+            data = OmegaConf.load(path)
+        except Exception as err:  # YAML syntax
+            raise ConfigError(f"{path}: cannot parse YAML: {err}") from None
+        cfg = _merge(cfg, data, str(path))
+    bad = [o for o in overrides if "=" not in o or o.startswith("=")]
+    if bad:
+        raise ConfigError(f"overrides must look like key=value, got {bad}")
+    if overrides:
+        try:
+            dotlist = OmegaConf.from_dotlist(list(overrides))
+        except OmegaConfBaseException as err:
+            raise ConfigError(f"overrides: {str(err).splitlines()[0]}") from None
+        cfg = _merge(cfg, dotlist, "override")
+    out: TrainConfig = OmegaConf.to_object(cfg)
+    validate(out)
+    return out
+
+
+def _require(cond: bool, key: str, value: Any, expected: str) -> None:
+    if not cond:
+        raise ConfigError(f"{key}={value!r}: expected {expected}")
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Check values the types cannot: choices, ranges, the env id and whether the policy can serve its
+    action space."""
+    _require(cfg.algorithm in ALGORITHMS, "algorithm", cfg.algorithm, f"one of {ALGORITHMS}")
+    _require(cfg.estimator.name in ESTIMATORS, "estimator.name", cfg.estimator.name, f"one of {ESTIMATORS}")
+    _require(cfg.logger.backend in LOGGERS, "logger.backend", cfg.logger.backend, f"one of {LOGGERS}")
+    _require(cfg.model.activation in ("tanh", "relu", "elu"), "model.activation", cfg.model.activation,
+             "one of ('tanh', 'relu', 'elu')")
+    _require(cfg.model.continuous_distribution in ("tanh_normal", "normal"), "model.continuous_distribution",
+             cfg.model.continuous_distribution, "'tanh_normal' or 'normal'")
+    _require(cfg.loss.loss_critic_type in ("l2", "smooth_l1", "l1"), "loss.loss_critic_type",
+             cfg.loss.loss_critic_type, "one of ('l2', 'smooth_l1', 'l1')")
+    _require(0.0 <= cfg.estimator.gamma <= 1.0, "estimator.gamma", cfg.estimator.gamma, "a value in [0, 1]")
+    _require(0.0 <= cfg.estimator.lmbda <= 1.0, "estimator.lmbda", cfg.estimator.lmbda, "a value in [0, 1]")
+    for key, value in [
+        ("env.num_envs", cfg.env.num_envs),
+        ("collector.frames_per_batch", cfg.collector.frames_per_batch),
+        ("collector.total_frames", cfg.collector.total_frames),
+        ("estimator.n", cfg.estimator.n),
+        ("optim.epochs", cfg.optim.epochs),
+        ("optim.num_minibatches", cfg.optim.num_minibatches),
+        ("eval.episodes", cfg.eval.episodes),
+        ("num_threads", cfg.num_threads),
+    ]:
+        _require(value >= 1, key, value, "an integer >= 1")
+    for key, value in [("eval.interval", cfg.eval.interval), ("logger.checkpoint_interval", cfg.logger.checkpoint_interval)]:
+        _require(value >= 0, key, value, "an integer >= 0")
+    _require(cfg.optim.lr > 0, "optim.lr", cfg.optim.lr, "a value > 0")
+    _require(cfg.optim.critic_lr is None or cfg.optim.critic_lr > 0, "optim.critic_lr", cfg.optim.critic_lr,
+             "a value > 0 or null")
+    _require(cfg.optim.max_grad_norm is None or cfg.optim.max_grad_norm > 0, "optim.max_grad_norm",
+             cfg.optim.max_grad_norm, "a value > 0 or null")
+    _require(all(h >= 1 for h in cfg.model.hidden_sizes), "model.hidden_sizes", cfg.model.hidden_sizes,
+             "a list of positive layer widths")
+    _require(cfg.collector.frames_per_batch % cfg.env.num_envs == 0, "collector.frames_per_batch",
+             cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
+    _require(cfg.collector.total_frames >= cfg.collector.frames_per_batch, "collector.total_frames",
+             cfg.collector.total_frames, f"at least collector.frames_per_batch={cfg.collector.frames_per_batch}")
+    needs_critic = cfg.estimator.name in ("n_step", "gae")
+    _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
+             f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
+    _check_env(cfg.env.id)
+
+
+def _check_env(env_id: str) -> None:
+    try:
+        check_env_id(env_id)
+    except ValueError as err:
+        raise ConfigError(f"env.id: {err}") from None
+    try:
+        env = gym.make(env_id)
+    except Exception as err:
+        raise ConfigError(f"env.id={env_id!r}: gymnasium cannot build it: {err}") from None
+    space, obs_space = env.action_space, env.observation_space
+    env.close()
+    if not (isinstance(space, gym.spaces.Discrete) and space.start == 0) and not (
+        isinstance(space, gym.spaces.Box) and len(space.shape) == 1
+    ):
+        raise ConfigError(
+            f"env.id={env_id!r}: action space {space} cannot be served; the policies support "
+            "Discrete(n) and 1-D Box actions"
+        )
+    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
+        raise ConfigError(f"env.id={env_id!r}: observation space {obs_space} is not a flat Box vector")
+
+
+def to_dict(cfg: TrainConfig) -> dict:
+    return OmegaConf.to_container(OmegaConf.structured(cfg))
+
+
+def from_dict(data: dict) -> TrainConfig:
+    cfg = OmegaConf.to_object(_merge(OmegaConf.structured(TrainConfig), data, "checkpoint config"))
+    validate(cfg)
+    return cfg

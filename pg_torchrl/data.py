@@ -1,0 +1,106 @@
+"""Batch handling between the collector and the update: finished episodes for critic-free returns,
+and minibatches through TorchRL's ``ReplayBuffer``."""
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+
+__all__ = ["FinishedEpisodes", "minibatches"]
+
+
+class FinishedEpisodes:
+    """Holds each env's unfinished episode back until it finishes in a later batch.
+
+    A collector batch ``[B, T]`` cuts episodes at its end. Without a critic there is nothing to bootstrap
+    from, and training on the cut piece (or dropping it) biases the gradient: dropping favours short
+    episodes, truncating the return undervalues long ones. So each call prepends the steps carried over
+    from the previous batch to each row, marks with ``"mask"`` the steps whose episode has finished, and
+    carries the rest over.
+
+    ``__call__(batch [B, T]) -> [B, C + T]`` where the first ``C`` steps are the carry, right-aligned per
+    row and left-padded. Padding steps are single-step "episodes" (``done = terminated = True``, reward
+    0, ``mask`` False) so they never join a real one; a return estimator can run on the result as on any
+    batch, and ``out[out["mask"]]`` are the transitions to train on.
+
+    Note: carried steps were sampled by the policy of an earlier iteration, so a carried episode is
+    slightly off-policy for the update that uses it (one collector batch of lag at most, per episode).
+    """
+
+    def __init__(self, *, done_key=("next", "done"), terminated_key=("next", "terminated"),
+                 reward_key=("next", "reward"), mask_key="mask"):
+        self.done_key, self.terminated_key, self.reward_key = done_key, terminated_key, reward_key
+        self.mask_key = mask_key
+        self._carry: TensorDictBase | None = None
+        self._carry_valid: torch.Tensor | None = None
+
+    @property
+    def carried_steps(self) -> int:
+        """Number of real (non-padding) steps held back."""
+        return 0 if self._carry_valid is None else int(self._carry_valid.sum())
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if batch.batch_dims != 2:
+            raise ValueError(f"FinishedEpisodes expects a [B, T] batch, got batch_size={list(batch.batch_size)}")
+        valid = torch.ones(batch.shape, dtype=torch.bool, device=batch.device)
+        if self._carry is not None:
+            if self._carry.shape[0] != batch.shape[0]:
+                raise ValueError(
+                    f"batch has {batch.shape[0]} envs but the carried episodes come from {self._carry.shape[0]}"
+                )
+            batch = torch.cat([self._carry, batch.exclude(self.mask_key)], dim=1)
+            valid = torch.cat([self._carry_valid, valid], dim=1)
+        done = batch.get(self.done_key).reshape(batch.shape)
+        L = batch.shape[1]
+        t = torch.arange(L, device=batch.device).expand(batch.shape)
+        # index of the last done step of each row (-1: none)
+        last_done = torch.where(done, t, torch.full_like(t, -1)).max(dim=1, keepdim=True).values
+        finished = t <= last_done
+        batch.set(self.mask_key, finished & valid)
+
+        # carry the tail after each row's last done, trimmed to the longest such tail
+        start = int(last_done.min()) + 1
+        carry = batch[:, start:].clone()
+        carry_valid = (valid & ~finished)[:, start:]
+        pad = ~carry_valid
+        if pad.any():
+            carry.set(self.done_key, carry.get(self.done_key) | pad.unsqueeze(-1))
+            carry.set(self.terminated_key, carry.get(self.terminated_key) | pad.unsqueeze(-1))
+            carry.set(self.reward_key, carry.get(self.reward_key).masked_fill(pad.unsqueeze(-1), 0.0))
+        carry = carry.exclude(self.mask_key)
+        self._carry, self._carry_valid = (carry, carry_valid) if carry.shape[1] else (None, None)
+        return batch
+
+    def state_dict(self) -> dict:
+        return {"carry": self._carry, "carry_valid": self._carry_valid}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._carry, self._carry_valid = state["carry"], state["carry_valid"]
+
+
+def minibatches(
+    batch: TensorDictBase, *, epochs: int, num_minibatches: int, generator: torch.Generator | None = None
+) -> Iterator[TensorDictBase]:
+    """``epochs × num_minibatches`` minibatches of a flat batch, each epoch a pass without replacement
+    through a ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)``. One epoch and one
+    minibatch yields the batch itself."""
+    batch = batch.reshape(-1)
+    if epochs == 1 and num_minibatches == 1:
+        yield batch
+        return
+    n = batch.numel()
+    size = n // num_minibatches
+    if size < 1:
+        raise ValueError(f"cannot split {n} transitions into {num_minibatches} minibatches")
+    rb = ReplayBuffer(
+        storage=LazyTensorStorage(n, device=batch.device),
+        sampler=SamplerWithoutReplacement(drop_last=True),
+        batch_size=size,
+    )
+    rb.extend(batch)
+    for _ in range(epochs):
+        for _ in range(num_minibatches):
+            yield rb.sample()

@@ -1,0 +1,191 @@
+"""Environments: a thin TorchRL ``EnvBase`` over gymnasium's vector envs, and ``make_env``.
+
+Why not ``GymEnv(num_envs=...)``: on this 2-core machine its subprocesses are the slowest way to batch
+envs (see DESIGN.md's measured facts); the collector costs a roughly fixed time per step, so throughput
+comes from stepping many envs per call in one process. :class:`VectorGymEnv` steps a gymnasium
+``VectorEnv`` — CartPole's numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other
+id — with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any
+batched env, and ``terminated`` / ``truncated`` are kept apart.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+from gymnasium.vector import AutoresetMode
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+
+__all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id"]
+
+
+class _MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
+    """``CartPoleVectorEnv`` with ``reset(options={"reset_mask": m})`` resetting only the envs in ``m``.
+
+    The parent only autoresets on the step after a done (``NEXT_STEP``). Resetting the done envs here
+    clears their pending autoreset, so when every done env is reset before the next step (as TorchRL
+    does) the dynamics and start-state distribution are exactly the parent's.
+    """
+
+    metadata = {**CartPoleVectorEnv.metadata, "autoreset_mode": AutoresetMode.DISABLED}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        mask = None if options is None else options.get("reset_mask")
+        if mask is None or seed is not None:
+            return super().reset(seed=seed, options=options)
+        mask = np.asarray(mask, dtype=bool)
+        self.state[:, mask] = self.np_random.uniform(low=self.low, high=self.high, size=(4, int(mask.sum())))
+        self.steps[mask] = 0
+        self.prev_done[mask] = False
+        self.steps_beyond_terminated = None
+        return self.state.T.astype(np.float32), {}
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise a ValueError naming ``env_id`` if gymnasium does not know it."""
+    if env_id not in gym.registry:
+        close = [k for k in gym.registry if k.split("-")[0].lower() == env_id.split("-")[0].lower()]
+        hint = f"; did you mean one of {close}?" if close else ""
+        raise ValueError(f"unknown gymnasium env id {env_id!r}{hint}")
+
+
+def make_vector_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
+    """A gymnasium vector env of ``num_envs`` copies with autoreset disabled (resets by ``reset_mask``)."""
+    check_env_id(env_id)
+    if env_id == "CartPole-v1" and not kwargs:
+        return _MaskedResetCartPoleVectorEnv(num_envs=num_envs)
+    return gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+        **kwargs,
+    )
+
+
+def _space_to_spec(space: gym.Space, batch: tuple[int, ...], *, name: str):
+    if isinstance(space, gym.spaces.Discrete):
+        if space.start != 0:
+            raise ValueError(f"{name} space {space} starts at {space.start}; only Discrete(n) from 0 is supported")
+        return Categorical(int(space.n), shape=batch, dtype=torch.int64)
+    if isinstance(space, gym.spaces.Box):
+        shape = batch + tuple(space.shape)
+        dtype = torch.float32
+        if np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high)):
+            low = torch.as_tensor(space.low, dtype=dtype).expand(shape)
+            high = torch.as_tensor(space.high, dtype=dtype).expand(shape)
+            return Bounded(low, high, shape=shape, dtype=dtype)
+        return Unbounded(shape=shape, dtype=dtype)
+    raise ValueError(
+        f"{name} space {space} is not supported: the policies serve Discrete and Box spaces only"
+    )
+
+
+class VectorGymEnv(EnvBase):
+    """A batched TorchRL env over a gymnasium ``VectorEnv`` whose autoreset is disabled.
+
+    Batch size ``[num_envs]``; keys ``"observation"``, ``"action"``, ``("next", "reward")`` ``[N, 1]``,
+    ``done`` = ``terminated | truncated``, ``terminated``, ``truncated`` ``[N, 1]``. Partial resets (the
+    ``"_reset"`` mask the collector passes) map onto ``reset(options={"reset_mask": mask})``.
+
+    Args:
+        vec_env: e.g. from :func:`make_vector_env`.
+    """
+
+    def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu"):
+        mode = vec_env.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.DISABLED:
+            raise ValueError(
+                f"VectorGymEnv needs a vector env with autoreset_mode=DISABLED, got {mode}; "
+                "build it with make_vector_env()"
+            )
+        n = vec_env.num_envs
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        self.vec_env = vec_env
+        self.observation_spec = Composite(
+            observation=_space_to_spec(vec_env.single_observation_space, (n,), name="observation"),
+            shape=(n,),
+        )
+        self.action_spec = _space_to_spec(vec_env.single_action_space, (n,), name="action")
+        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32)
+        flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(n,))
+        self._seed: int | None = None
+        self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
+
+    def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
+        te = torch.as_tensor(terminated, dtype=torch.bool).reshape(-1, 1)
+        tr = torch.as_tensor(truncated, dtype=torch.bool).reshape(-1, 1)
+        return {"done": te | tr, "terminated": te, "truncated": tr}
+
+    def _obs(self, obs: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None or self._seed is not None:
+            obs, _ = self.vec_env.reset(seed=self._seed)
+            self._seed = None
+        else:
+            obs, _ = self.vec_env.reset(options={"reset_mask": mask.reshape(-1).cpu().numpy()})
+        zeros = np.zeros(self.batch_size[0], dtype=bool)
+        return TensorDict(
+            {"observation": self._obs(obs), **self._flags(zeros, zeros)},
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy()
+        if not self._discrete:
+            action = action.astype(self.vec_env.single_action_space.dtype)
+        obs, reward, terminated, truncated, _ = self.vec_env.step(action)
+        return TensorDict(
+            {
+                "observation": self._obs(obs),
+                "reward": torch.as_tensor(reward, dtype=torch.float32).reshape(-1, 1),
+                **self._flags(terminated, truncated),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        # seeds the next full reset; gymnasium derives one seed per sub-env from it
+        self._seed = seed
+        if seed is not None:
+            self.vec_env.action_space.seed(seed)
+
+
+def make_env(
+    env_id: str,
+    num_envs: int = 8,
+    *,
+    seed: int | None = None,
+    obs_norm: ObservationNorm | None = None,
+    device: str | torch.device = "cpu",
+) -> TransformedEnv:
+    """``VectorGymEnv`` + ``StepCounter`` + ``RewardSum`` (``"episode_reward"``, the true return) and, when
+    given, an ``ObservationNorm`` (its statistics are shared, e.g. between training and evaluation envs)."""
+    base = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
+    transforms = [StepCounter(), RewardSum()]
+    if obs_norm is not None:
+        transforms.append(obs_norm)
+    env = TransformedEnv(base, Compose(*transforms))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+def fit_obs_norm(env_id: str, *, num_envs: int = 8, steps: int = 200, seed: int = 0) -> ObservationNorm:
+    """An ``ObservationNorm`` with loc/scale estimated from ``steps`` × ``num_envs`` random-policy steps."""
+    env = make_env(env_id, num_envs, seed=seed)
+    obs = env.rollout(steps, break_when_any_done=False).get("observation")
+    obs = obs.reshape(-1, obs.shape[-1])
+    loc, scale = obs.mean(0), obs.std(0).clamp_min(1e-3)
+    env.close()
+    return ObservationNorm(loc=loc, scale=scale, in_keys=["observation"], standard_normal=True)

@@ -1,0 +1,109 @@
+"""Actor and critic builders from an env's specs.
+
+- Discrete actions (``Categorical`` spec): an MLP to logits, ``torch.distributions.Categorical``.
+- Box actions (``Bounded`` spec): an MLP to the mean, a state-independent log-std parameter, and either
+  a ``TanhNormal`` squashed into the action bounds (default) or an ``IndependentNormal``.
+
+Actors are TorchRL ``ProbabilisticActor``s that write ``"action"`` and ``"action_log_prob"``; critics
+are ``ValueOperator``s that write ``"state_value"``.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+from tensordict.nn import InteractionType, TensorDictModule
+from torchrl.data import Bounded, Categorical as CategoricalSpec
+from torchrl.envs import EnvBase
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+
+__all__ = ["make_actor", "make_critic", "ACTIVATIONS"]
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+class _GaussianHead(nn.Module):
+    """``(loc, scale)`` with ``loc = net(s)`` and ``scale = exp(log_std)``, one log-std per action dim."""
+
+    def __init__(self, net: nn.Module, action_dim: int, init_log_std: float = 0.0):
+        super().__init__()
+        self.net = net
+        self.log_std = nn.Parameter(torch.full((action_dim,), float(init_log_std)))
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.net(obs)
+        return loc, self.log_std.exp().expand_as(loc)
+
+
+def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str) -> MLP:
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(hidden_sizes),
+        activation_class=ACTIVATIONS[activation],
+    )
+
+
+def _obs_dim(env: EnvBase) -> int:
+    spec = env.observation_spec["observation"]
+    if len(spec.shape) - env.batch_dims != 1:
+        raise ValueError(f"observation must be a flat vector, got spec shape {tuple(spec.shape)}")
+    return int(spec.shape[-1])
+
+
+def make_actor(
+    env: EnvBase,
+    *,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    continuous_distribution: str = "tanh_normal",
+    init_log_std: float = 0.0,
+) -> ProbabilisticActor:
+    """A policy for ``env``'s action spec (``Categorical`` or ``Bounded``), reading ``"observation"``."""
+    obs_dim = _obs_dim(env)
+    spec = env.action_spec
+    if isinstance(spec, CategoricalSpec):
+        net = _mlp(obs_dim, int(spec.n), hidden_sizes, activation)
+        module = TensorDictModule(net, in_keys=["observation"], out_keys=["logits"])
+        return ProbabilisticActor(
+            module,
+            in_keys=["logits"],
+            spec=env.full_action_spec,
+            distribution_class=torch.distributions.Categorical,
+            return_log_prob=True,
+            default_interaction_type=InteractionType.RANDOM,
+        )
+    if isinstance(spec, Bounded):
+        action_dim = int(spec.shape[-1])
+        head = _GaussianHead(_mlp(obs_dim, action_dim, hidden_sizes, activation), action_dim, init_log_std)
+        module = TensorDictModule(head, in_keys=["observation"], out_keys=["loc", "scale"])
+        low, high = spec.space.low[0], spec.space.high[0]
+        if continuous_distribution == "tanh_normal":
+            dist_class, dist_kwargs = TanhNormal, {"low": low, "high": high, "tanh_loc": False}
+        elif continuous_distribution == "normal":
+            dist_class, dist_kwargs = IndependentNormal, {"tanh_loc": False}
+        else:
+            raise ValueError(
+                f"continuous_distribution must be 'tanh_normal' or 'normal', got {continuous_distribution!r}"
+            )
+        return ProbabilisticActor(
+            module,
+            in_keys=["loc", "scale"],
+            spec=env.full_action_spec,
+            distribution_class=dist_class,
+            distribution_kwargs=dist_kwargs,
+            return_log_prob=True,
+            default_interaction_type=InteractionType.RANDOM,
+        )
+    raise ValueError(
+        f"action spec {type(spec).__name__} is not supported: the policies serve discrete (Categorical) "
+        "and bounded continuous (Bounded) actions"
+    )
+
+
+def make_critic(env: EnvBase, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh") -> ValueOperator:
+    """``V_φ(s)``: an MLP from ``"observation"`` to ``"state_value"`` ``[*B, 1]``."""
+    return ValueOperator(_mlp(_obs_dim(env), 1, hidden_sizes, activation), in_keys=["observation"])

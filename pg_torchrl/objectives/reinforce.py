@@ -1,0 +1,67 @@
+"""REINFORCE: the Monte Carlo policy gradient (the seed's first algorithm).
+
+Key equations (numbered as referenced below):
+
+    (1) ∇θ J(θ) = E_τ[ Σₜ ∇θ log πθ(aₜ|sₜ) R(τ) ]                     full-return REINFORCE
+    (2) ∇θ J(θ) ≈ E_τ[ Σₜ ∇θ log πθ(aₜ|sₜ) (Gₜ − b(sₜ)) ]             reward-to-go, optional baseline
+    (3) L(θ) = −(1/N) Σᵢ log πθ(aᵢ|sᵢ) Âᵢ                              the loss whose gradient is −(1)/(2)
+    (4) L_critic(φ) = c_V (1/N) Σᵢ (V_φ(sᵢ) − Gᵢ)²                     baseline regression
+    (5) L_entropy(θ) = −c_H (1/N) Σᵢ H[πθ(·|sᵢ)]                       optional exploration bonus
+
+The advantage ``Â`` (``R(τ)``, ``Gₜ`` or ``Gₜ − V(sₜ)``) comes from an estimator in :mod:`pg_torchrl.value`
+and is treated as a constant. N is the number of transitions in the batch, so the gradient of (3) is
+the sample mean of (1)/(2) per transition, not per episode.
+"""
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+
+from pg_torchrl.objectives.common import PolicyGradientLoss
+
+
+class ReinforceLoss(PolicyGradientLoss):
+    """REINFORCE loss ``L = −mean(log π(a|s)·Â)`` (eq. 3), with an optional learned baseline (eq. 4) and
+    an optional entropy bonus (eq. 5, off by default).
+
+    Args:
+        actor_network: a ``ProbabilisticActor`` (Categorical, OneHotCategorical, Normal, TanhNormal, ...).
+        critic_network: optional ``V_φ`` writing ``"state_value"``, used as baseline; its own term
+            ``loss_critic`` gets the only gradient that reaches it.
+
+    Keyword Args:
+        entropy_coeff: ``c_H``; 0 (default) is plain REINFORCE.
+        critic_coeff: ``c_V``.
+        loss_critic_type: ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+
+    Reads (keys settable with ``.set_keys``): the actor's in_keys, ``"action"``, ``"advantage"``; with a
+    critic, its in_keys and ``"value_target"``. If ``"advantage"`` is missing, the estimator set with
+    :meth:`make_value_estimator` computes it (on a shallow copy: the input is never modified).
+
+    Returns a TensorDict with ``loss_objective``, ``loss_critic`` (with a critic), ``loss_entropy`` (if
+    ``entropy_coeff > 0``), and detached diagnostics ``entropy``, ``explained_variance``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import ProbabilisticActor
+        >>> from torch.distributions import Categorical
+        >>> actor = ProbabilisticActor(TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"]),
+        ...     in_keys=["logits"], distribution_class=Categorical, return_log_prob=True)
+        >>> loss = ReinforceLoss(actor)
+        >>> td = TensorDict({"observation": torch.randn(5, 4), "action": torch.randint(2, (5,)),
+        ...     "advantage": torch.randn(5, 1)}, [5])
+        >>> out = loss(td)
+        >>> out["loss_objective"].backward()
+    """
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = tensordict.copy()
+        advantage = self._advantage(tensordict)
+        dist = self._dist(tensordict)
+        log_prob = self._log_prob(tensordict, dist)
+        out = self._new_output()
+        out.set("loss_objective", -(log_prob * advantage).mean())  # eq. (3)
+        self._critic_terms(tensordict, out)  # eq. (4)
+        self._entropy_terms(dist, tensordict, out)  # eq. (5)
+        return out

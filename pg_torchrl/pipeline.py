@@ -1,0 +1,380 @@
+"""The on-policy loop: collect → estimate → (buffer) → update → log / evaluate / checkpoint.
+
+Read top to bottom, :meth:`Trainer.train` is the data flow of DESIGN.md. What differs between algorithms
+is only how a batch becomes an update — an :class:`Updater` — and the rest is shared.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase, ExplorationType, ObservationNorm, set_exploration_type
+from torchrl.objectives import LossModule
+from torchrl.objectives.value import GAE, ValueEstimatorBase
+
+from pg_torchrl.config import TrainConfig, to_dict
+from pg_torchrl.data import FinishedEpisodes, minibatches
+from pg_torchrl.envs import fit_obs_norm, make_env
+from pg_torchrl.models import make_actor, make_critic
+from pg_torchrl.objectives import ReinforceLoss
+from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
+
+__all__ = [
+    "Trainer",
+    "Updater",
+    "ReinforceUpdater",
+    "NonFiniteLossError",
+    "evaluate",
+    "make_estimator",
+    "save_checkpoint",
+    "load_checkpoint",
+]
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term became NaN or infinite; raised before the optimizer step."""
+
+
+def make_estimator(cfg: TrainConfig, critic: TensorDictModuleBase | None) -> ValueEstimatorBase:
+    """The value estimator the config names (ours, or TorchRL's vectorized GAE)."""
+    e = cfg.estimator
+    if e.name == "reward_to_go":
+        return RewardToGoEstimator(gamma=e.gamma, value_network=critic, normalize_advantage=e.normalize_advantage)
+    if e.name == "full_return":
+        return FullReturnEstimator(gamma=e.gamma, value_network=critic, normalize_advantage=e.normalize_advantage)
+    if e.name == "n_step":
+        return NStepEstimator(gamma=e.gamma, n=e.n, value_network=critic, normalize_advantage=e.normalize_advantage)
+    return GAE(gamma=e.gamma, lmbda=e.lmbda, value_network=critic, average_gae=e.normalize_advantage,
+               vectorized=True)
+
+
+def gradient_step(
+    losses: TensorDictBase, optimizer: torch.optim.Optimizer, params: list[torch.nn.Parameter],
+    max_grad_norm: float | None, iteration: int,
+) -> float:
+    """Sum the ``loss_*`` terms, check each is finite (else raise naming it), backprop, clip, step.
+
+    Returns the gradient norm before clipping."""
+    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    for name, value in terms.items():
+        if not torch.isfinite(value).all():
+            raise NonFiniteLossError(
+                f"{name} is {value.item()} at iteration {iteration}; stopping before the optimizer step "
+                "(the last checkpoint written is intact)"
+            )
+    total = sum(terms.values())
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if max_grad_norm is not None:
+        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+    else:
+        norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
+    optimizer.step()
+    return float(norm)
+
+
+class Updater:
+    """How a collected batch becomes an update. Subclasses own the loss and its optimizer."""
+
+    loss: LossModule
+    optimizer: torch.optim.Optimizer
+
+    def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+class ReinforceUpdater(Updater):
+    """REINFORCE: estimate returns on the batch, then ``optim.epochs × optim.num_minibatches`` gradient
+    steps on :class:`~pg_torchrl.objectives.ReinforceLoss` (1 × 1 by default: one step per batch).
+
+    Without a critic only finished episodes are trained on (:class:`~pg_torchrl.data.FinishedEpisodes`
+    carries the unfinished ones over); with a critic the estimator bootstraps at cuts and every
+    transition is used.
+    """
+
+    def __init__(self, cfg: TrainConfig, actor, critic, estimator: ValueEstimatorBase):
+        self.cfg = cfg
+        self.loss = ReinforceLoss(
+            actor,
+            critic,
+            entropy_coeff=cfg.loss.entropy_coeff,
+            critic_coeff=cfg.loss.critic_coeff,
+            loss_critic_type=cfg.loss.loss_critic_type,
+        )
+        self.loss.make_value_estimator(estimator)
+        self.estimator = estimator
+        groups = [{"params": list(actor.parameters()), "lr": cfg.optim.lr}]
+        if critic is not None:
+            groups.append({"params": list(critic.parameters()), "lr": cfg.optim.critic_lr or cfg.optim.lr})
+        self.params = [p for g in groups for p in g["params"]]
+        self.optimizer = torch.optim.Adam(groups, eps=cfg.optim.adam_eps)
+        self.episodes = FinishedEpisodes() if critic is None else None
+
+    def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
+        if self.episodes is not None:
+            batch = self.episodes(batch)
+        self.estimator(batch)
+        flat = batch[batch.get("mask")] if self.episodes is not None else batch.reshape(-1)
+        logs: dict[str, float] = {"train/transitions": float(flat.numel())}
+        if flat.numel() == 0:
+            return logs  # no episode has finished yet: nothing unbiased to train on
+        for mb in minibatches(flat, epochs=self.cfg.optim.epochs, num_minibatches=self.cfg.optim.num_minibatches):
+            out = self.loss(mb)
+            logs["train/grad_norm"] = gradient_step(out, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
+        logs.update({f"train/{k}": float(v.detach()) for k, v in out.items()})
+        return logs
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        if self.episodes is not None:
+            state["episodes"] = self.episodes.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if self.episodes is not None and "episodes" in state:
+            self.episodes.load_state_dict(state["episodes"])
+
+
+UPDATERS = {"reinforce": ReinforceUpdater}
+
+
+@torch.no_grad()
+def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, max_steps: int = 100_000) -> np.ndarray:
+    """The true return of the first episode of each of ``env``'s sub-envs under the deterministic policy
+    (mode / mean action). Returns one return per sub-env."""
+    n = env.batch_size[0]
+    returns = torch.zeros(n)
+    finished = torch.zeros(n, dtype=torch.bool)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        for _ in range(max_steps):
+            td = actor(td)
+            td, next_td = env.step_and_maybe_reset(td)
+            reward = td.get(("next", "reward")).reshape(n)
+            returns += torch.where(finished, torch.zeros_like(reward), reward)
+            finished |= td.get(("next", "done")).reshape(n)
+            if finished.all():
+                break
+            td = next_td
+    return returns.numpy()
+
+
+def save_checkpoint(path: str | Path, state: dict) -> None:
+    """``torch.save`` to a temporary file, then an atomic rename: an interrupted save leaves the previous
+    checkpoint intact, never a partial file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {str(path)!r}")
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+@dataclass
+class History:
+    """What the learning curve plots: env steps against training and evaluation returns."""
+
+    frames: list[int] = field(default_factory=list)
+    train_return: list[float] = field(default_factory=list)
+    eval_frames: list[int] = field(default_factory=list)
+    eval_return: list[float] = field(default_factory=list)
+    eval_std: list[float] = field(default_factory=list)
+
+
+class Trainer:
+    """Builds every box of the data flow from a :class:`~pg_torchrl.config.TrainConfig` and runs it.
+
+    ``Trainer(cfg).train()`` returns a summary dict (final evaluation return, frames, paths). The run
+    directory holds the logger output, ``checkpoint.pt`` (atomic), ``config.yaml`` and
+    ``learning_curve.png``.
+    """
+
+    def __init__(self, cfg: TrainConfig, *, run_dir: str | Path | None = None):
+        self.cfg = cfg
+        torch.set_num_threads(cfg.num_threads)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        name = cfg.logger.name or (
+            f"{cfg.algorithm}_{cfg.env.id}_{cfg.estimator.name}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+        self.run_dir = Path(run_dir) if run_dir is not None else Path(cfg.logger.run_dir) / name
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
+        self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm, device=cfg.device)
+        self.eval_env = make_env(
+            cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000,
+            obs_norm=self.obs_norm.clone() if self.obs_norm is not None else None, device=cfg.device,
+        )
+        m = cfg.model
+        self.actor = make_actor(self.env, hidden_sizes=m.hidden_sizes, activation=m.activation,
+                                continuous_distribution=m.continuous_distribution, init_log_std=m.init_log_std)
+        self.critic = make_critic(self.env, hidden_sizes=m.hidden_sizes, activation=m.activation) if m.critic else None
+        self.estimator = make_estimator(cfg, self.critic)
+        self.updater = UPDATERS[cfg.algorithm](cfg, self.actor, self.critic, self.estimator)
+        self.logger = self._make_logger(name)
+        self.history = History()
+        self.iteration = 0
+        self.frames = 0
+
+    def _make_logger(self, name: str):
+        backend = self.cfg.logger.backend
+        if backend == "csv":
+            from torchrl.record.loggers import CSVLogger
+
+            return CSVLogger(exp_name="logs", log_dir=str(self.run_dir))
+        if backend == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
+
+            return TensorboardLogger(exp_name="logs", log_dir=str(self.run_dir))
+        return None
+
+    def _log(self, scalars: dict[str, float]) -> None:
+        if self.logger is not None:
+            for key, value in scalars.items():
+                self.logger.log_scalar(key, value, step=self.frames)
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict() if self.critic is not None else None,
+            "obs_norm": self.obs_norm.state_dict() if self.obs_norm is not None else None,
+            "updater": self.updater.state_dict(),
+            "config": to_dict(self.cfg),
+            "iteration": self.iteration,
+            "frames": self.frames,
+            "history": self.history.__dict__,
+        }
+
+    def checkpoint(self) -> Path:
+        path = self.run_dir / "checkpoint.pt"
+        save_checkpoint(path, self.state_dict())
+        return path
+
+    def evaluate(self) -> tuple[float, float]:
+        returns = evaluate(self.actor, self.eval_env)
+        self.history.eval_frames.append(self.frames)
+        self.history.eval_return.append(float(returns.mean()))
+        self.history.eval_std.append(float(returns.std()))
+        self._log({"eval/episode_return": float(returns.mean()), "eval/episode_return_std": float(returns.std())})
+        return float(returns.mean()), float(returns.std())
+
+    def train(self) -> dict:
+        cfg = self.cfg
+        (self.run_dir / "config.yaml").write_text(_yaml(to_dict(cfg)))
+        collector = Collector(
+            self.env,
+            self.actor,
+            frames_per_batch=cfg.collector.frames_per_batch,
+            total_frames=cfg.collector.total_frames,
+            device=cfg.device,
+            auto_register_policy_transforms=False,
+        )
+        bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
+        last_return = float("nan")
+        start = time.perf_counter()
+        try:
+            for batch in collector:  # [B, T]
+                self.iteration += 1
+                self.frames += batch.numel()
+                done = batch.get(("next", "done")).squeeze(-1)
+                if done.any():
+                    last_return = float(batch.get(("next", "episode_reward"))[done].mean())
+                logs = self.updater(batch, self.iteration)
+                collector.update_policy_weights_()
+                fps = self.frames / (time.perf_counter() - start)
+                self.history.frames.append(self.frames)
+                self.history.train_return.append(last_return)
+                logs.update({"train/episode_return": last_return, "train/fps": fps})
+                self._log({k: v for k, v in logs.items() if math.isfinite(v)})
+                if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
+                    self.evaluate()
+                if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
+                    self.checkpoint()
+                bar.update(batch.numel())
+                postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
+                if self.history.eval_return:
+                    postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
+                bar.set_postfix(postfix)
+        finally:
+            bar.close()
+            collector.shutdown()
+        train_seconds = time.perf_counter() - start
+        eval_mean, eval_std = self.evaluate()
+        ckpt = self.checkpoint()
+        png = self.plot()
+        return {
+            "eval_return": eval_mean,
+            "eval_return_std": eval_std,
+            "frames": self.frames,
+            "train_seconds": train_seconds,
+            "fps": self.frames / train_seconds,
+            "run_dir": str(self.run_dir),
+            "checkpoint": str(ckpt),
+            "learning_curve": str(png),
+        }
+
+    def plot(self) -> Path:
+        from pg_torchrl.plotting import plot_history
+
+        path = self.run_dir / "learning_curve.png"
+        plot_history(self.history, title=f"{self.cfg.algorithm} / {self.cfg.estimator.name} on {self.cfg.env.id}",
+                     path=path)
+        return path
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="frames", disable=not enabled, dynamic_ncols=True)
+
+
+def _yaml(data: dict) -> str:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.create(data))
+
+
+def trainer_from_checkpoint(path: str | Path, **overrides) -> tuple[Trainer, dict]:
+    """Rebuild a Trainer's actor / critic / obs-norm from a checkpoint (for evaluation)."""
+    from pg_torchrl.config import from_dict
+
+    state = load_checkpoint(path)
+    cfg = from_dict(state["config"])
+    for key, value in overrides.items():
+        setattr(cfg.eval, key, value)
+    cfg.logger.backend = "none"
+    trainer = Trainer(cfg, run_dir=Path(path).parent)
+    trainer.actor.load_state_dict(state["actor"])
+    if trainer.critic is not None and state["critic"] is not None:
+        trainer.critic.load_state_dict(state["critic"])
+    if trainer.obs_norm is not None and state["obs_norm"] is not None:
+        trainer.obs_norm.load_state_dict(state["obs_norm"])
+        trainer.eval_env.transform[-1].load_state_dict(state["obs_norm"])
+    return trainer, state

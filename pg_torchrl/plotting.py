@@ -1,0 +1,64 @@
+"""Learning-curve figures (matplotlib, headless)."""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_history(history, *, title: str, path: str | Path) -> Path:
+    """One run: training return (mean of the episodes finished in each batch) and deterministic
+    evaluation return (mean ± std over the evaluation episodes) against env steps."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(history.frames, history.train_return, label="training episodes", alpha=0.7)
+    if history.eval_frames:
+        m, s = np.asarray(history.eval_return), np.asarray(history.eval_std)
+        ax.errorbar(history.eval_frames, m, yerr=s, fmt="o-", capsize=3, label="evaluation (deterministic)")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("episode return (true)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_curves(
+    curves: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]],
+    *,
+    grid: np.ndarray,
+    title: str,
+    path: str | Path,
+    ylabel: str = "episode return",
+) -> Path:
+    """Several methods, several seeds each: each seed's ``(steps, returns)`` is interpolated onto ``grid``;
+    the plot shows the mean and the min–max band over seeds."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, runs in curves.items():
+        ys = np.stack([np.interp(grid, x, y) for x, y in runs])
+        mean = ys.mean(0)
+        ax.plot(grid, mean, label=f"{label} (n={len(runs)})")
+        ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,149 @@
+"""The thin module layer shared by our estimators: read keys, call a kernel, write the outputs."""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.objectives.value import ValueEstimatorBase
+
+
+def standardize(x: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:
+    """``(x − mean) / max(std, eps)`` over all entries, or over the entries where ``mask`` is True."""
+    if mask is None:
+        mean, std = x.mean(), x.std(correction=0)
+    else:
+        if mask.ndim == x.ndim - 1:
+            mask = mask.unsqueeze(-1)
+        sel = x[mask.expand_as(x)]
+        if sel.numel() == 0:
+            return x
+        mean, std = sel.mean(), sel.std(correction=0)
+    return (x - mean) / std.clamp_min(eps)
+
+
+class ReturnEstimatorBase(ValueEstimatorBase):
+    """A return estimator: ``value_target = return``, ``advantage = return − V(sₜ)`` (or the return alone
+    when there is no critic), optionally standardized.
+
+    Subclasses implement :meth:`_returns`. Runs under ``torch.no_grad()``. Reads ``("next", "reward")``,
+    ``("next", "done")``, ``("next", "terminated")``; with a ``value_network`` it also writes
+    ``"state_value"`` and ``("next", "state_value")``; without one, a subclass that needs values reads
+    them from those keys.
+    """
+
+    @dataclass
+    class _AcceptedKeys(ValueEstimatorBase._AcceptedKeys):
+        """Adds ``mask``: an optional bool ``[*B, T, 1]`` entry; where present, only the steps where it is
+        True enter the advantage standardization statistics (e.g. padding is left out)."""
+
+        mask: NestedKey = "mask"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        *,
+        gamma: float,
+        value_network: TensorDictModuleBase | None = None,
+        normalize_advantage: bool = False,
+        time_dim: int = -2,
+        device: torch.device | None = None,
+    ):
+        super().__init__(value_network=value_network, device=device)
+        if not 0.0 <= float(gamma) <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        self.register_buffer("gamma", torch.tensor(float(gamma), device=self._device))
+        self.normalize_advantage = normalize_advantage
+        self.time_dim = time_dim
+
+    def _get(self, td: TensorDictBase, key: NestedKey) -> Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__} needs the key {key!r} in the input tensordict "
+                f"(it has: {sorted(map(str, td.keys(True, True)))})"
+            )
+        if value.shape[: td.batch_dims] != td.batch_size or value.ndim != td.batch_dims + 1:
+            raise ValueError(
+                f"{key!r} must have shape [*B, T, 1] = {[*td.batch_size, 1]}, got {list(value.shape)}"
+            )
+        return value
+
+    def _values(
+        self, td: TensorDictBase, params: TensorDictBase | None, target_params: TensorDictBase | None
+    ) -> tuple[Tensor, Tensor]:
+        """``V(sₜ)`` and ``V(s'ₜ)``: from the critic when there is one, else read from the tensordict."""
+        key = self.tensor_keys.value
+        net = self.value_network
+        if net is None:
+            return self._get(td, key), self._get(td, ("next", key))
+        in_keys = net.in_keys
+        with params.to_module(net) if params is not None else contextlib.nullcontext():
+            value = net(td.select(*in_keys, strict=False)).get(key)
+        next_params = target_params if target_params is not None else params
+        with next_params.to_module(net) if next_params is not None else contextlib.nullcontext():
+            next_value = net(td.get("next").select(*in_keys, strict=False)).get(key)
+        td.set(key, value)
+        td.set(("next", key), next_value)
+        return value, next_value
+
+    def _returns(self, td: TensorDictBase, value: Tensor | None, next_value: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Return ``(return used in the advantage, value target)``; both ``[*B, T, 1]``."""
+        raise NotImplementedError
+
+    @property
+    def _needs_values(self) -> bool:
+        return self.value_network is not None
+
+    def _check(self, td: TensorDictBase) -> None:
+        if td.batch_dims < 1:
+            raise ValueError(
+                f"{type(self).__name__} expects a tensordict of shape [*B, T], got batch_size={list(td.batch_size)}"
+            )
+
+    @torch.no_grad()
+    def forward(
+        self,
+        tensordict: TensorDictBase,
+        *,
+        params: TensorDictBase | None = None,
+        target_params: TensorDictBase | None = None,
+    ) -> TensorDictBase:
+        self._check(tensordict)
+        value = next_value = None
+        if self._needs_values:
+            value, next_value = self._values(tensordict, params, target_params)
+        ret, target = self._returns(tensordict, value, next_value)
+        advantage = ret if value is None else ret - value
+        if self.normalize_advantage:
+            advantage = standardize(advantage, tensordict.get(self.tensor_keys.mask, None))
+        tensordict.set(self.tensor_keys.advantage, advantage)
+        tensordict.set(self.tensor_keys.value_target, target)
+        return tensordict
+
+    @torch.no_grad()
+    def value_estimate(
+        self,
+        tensordict: TensorDictBase,
+        target_params: TensorDictBase | None = None,
+        next_value: Tensor | None = None,
+        **kwargs,
+    ) -> Tensor:
+        self._check(tensordict)
+        value = None
+        if self._needs_values and next_value is None:
+            value, next_value = self._values(tensordict, None, target_params)
+        return self._returns(tensordict, value, next_value)[1]
+
+    def _episode_data(self, td: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        reward = self._get(td, ("next", self.tensor_keys.reward))
+        done = self._get(td, ("next", self.tensor_keys.done))
+        terminated = td.get(("next", self.tensor_keys.terminated), None)
+        if terminated is None:
+            terminated = done
+        return reward, done, terminated

@@ -1,0 +1,60 @@
+"""n-step bootstrapped return estimator (the seed's A2C section).
+
+Shapes ``[*B, T]`` tensordicts, time last; kernel :func:`pg_torchrl.value.functional.n_step_return`.
+"""
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
+
+from pg_torchrl.value._base import ReturnEstimatorBase
+from pg_torchrl.value.functional import n_step_return
+
+
+class NStepEstimator(ReturnEstimatorBase):
+    """``Rₜ⁽ⁿ⁾ = Σ_{k=0}^{m−1} γᵏ r_{t+k} + γᵐ (1 − terminated_e) V(s'_e)``; ``advantage = Rₜ⁽ⁿ⁾ − V(sₜ)``.
+
+    Fixed-horizon windows: the window of ``m ≤ n`` steps stops at the episode end or the batch end (step
+    ``e``); the bootstrap is dropped on termination and kept on truncation and at the batch end.
+    ``n = 1`` is TorchRL's ``TD0Estimator``, ``n ≥ T`` its ``TD1Estimator``.
+
+    Keyword Args:
+        gamma: discount in ``[0, 1]``.
+        n: horizon ``≥ 1``.
+        value_network: the critic writing ``"state_value"``; if None, ``"state_value"`` and
+            ``("next", "state_value")`` are read from the input.
+        normalize_advantage: standardize the advantage over the batch.
+
+    Writes ``"advantage"``, ``"value_target"`` (``= Rₜ⁽ⁿ⁾``), and, with a critic, the values it computed.
+    """
+
+    def __init__(
+        self,
+        *,
+        gamma: float,
+        n: int,
+        value_network: TensorDictModuleBase | None = None,
+        normalize_advantage: bool = False,
+        time_dim: int = -2,
+        device=None,
+    ):
+        super().__init__(
+            gamma=gamma,
+            value_network=value_network,
+            normalize_advantage=normalize_advantage,
+            time_dim=time_dim,
+            device=device,
+        )
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        self.n = n
+
+    @property
+    def _needs_values(self) -> bool:
+        return True
+
+    def _returns(self, td: TensorDictBase, value: Tensor | None, next_value: Tensor | None):
+        reward, done, terminated = self._episode_data(td)
+        r = n_step_return(reward, next_value, done, terminated, self.gamma, self.n, time_dim=self.time_dim)
+        return r, r
