@@ -11,7 +11,8 @@ gamma``. ``done`` and ``terminated`` are always separate arguments.
 All kernels are built on one primitive, a discounted window sum with resets computed by doubling
 (a Hillis–Steele scan over the linear recurrence ``Sₜ = xₜ + cₜ Sₜ₊₁``): ``⌈log₂ n⌉`` vectorized
 steps, no Python loop over time or batch, and only products of discounts ``γ ≤ 1`` (no ``γ⁻ᵗ`` factors
-that overflow over thousands of steps).
+that overflow over thousands of steps). The scan runs in float64 (the products ``γ^{2ᵏ}`` built by
+repeated squaring would otherwise lose digits over thousands of steps) and returns the input's dtype.
 
 Reference: the seed derivation, "Stepping Through Policy Gradients: From REINFORCE to PPO" — REINFORCE
 (full return R(τ)), reward-to-go, and the n-step return of A2C.
@@ -89,6 +90,10 @@ def _to_last(x: Tensor, time_dim: int) -> Tensor:
     return x.transpose(time_dim, -1)
 
 
+def _work_dtype(x: Tensor) -> torch.dtype:
+    return torch.float64 if x.dtype != torch.float64 else x.dtype
+
+
 def reward_to_go(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_dim: int = -2) -> Tensor:
     """Discounted reward-to-go within each episode.
 
@@ -107,9 +112,9 @@ def reward_to_go(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_di
     """
     _check_inputs(reward, time_dim, done=done)
     _check_gamma(gamma)
-    r = _to_last(reward, time_dim)
+    r = _to_last(reward, time_dim).to(_work_dtype(reward))
     carry = gamma * (~_to_last(done, time_dim).bool()).to(r.dtype)
-    return _to_last(_window_sum(r, carry, r.shape[-1]), time_dim)
+    return _to_last(_window_sum(r, carry, r.shape[-1]), time_dim).to(reward.dtype)
 
 
 def full_return(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_dim: int = -2) -> Tensor:
@@ -160,7 +165,7 @@ def n_step_return(
     _check_gamma(gamma)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
-    r = _to_last(reward, time_dim)
+    r = _to_last(reward, time_dim).to(_work_dtype(reward))
     v = _to_last(next_state_value, time_dim).to(r.dtype)
     d = _to_last(done, time_dim).bool()
     term = _to_last(terminated, time_dim).bool()
@@ -177,7 +182,7 @@ def n_step_return(
     end = torch.minimum(next_end, (idx + n - 1).clamp(max=T - 1))
     m = (end - idx + 1).to(r.dtype)
     bootstrap = torch.where(term, torch.zeros_like(v), v).gather(-1, end)
-    return _to_last(rewards + gamma_t**m * bootstrap, time_dim)
+    return _to_last(rewards + gamma_t**m * bootstrap, time_dim).to(reward.dtype)
 
 
 def _from_episode_start(x: Tensor, done: Tensor, *, time_dim: int = -2) -> Tensor:
