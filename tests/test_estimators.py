@@ -1,0 +1,156 @@
+"""Estimator modules: outputs, critic handling, normalization, and use inside TorchRL's own losses."""
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import ProbabilisticActor, ValueOperator
+from torchrl.objectives import A2CLoss, ClipPPOLoss
+from torchrl.objectives.value import TD0Estimator, TD1Estimator
+
+from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
+from pg_torchrl.value.functional import full_return, n_step_return, reward_to_go
+
+
+def make_batch(B=3, T=9, obs_dim=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    done = torch.rand(B, T, 1, generator=g) < 0.25
+    terminated = done & (torch.rand(B, T, 1, generator=g) < 0.5)
+    return TensorDict(
+        {
+            "observation": torch.randn(B, T, obs_dim, generator=g),
+            "action": torch.randint(2, (B, T), generator=g),
+            "action_log_prob": torch.randn(B, T, generator=g),
+            "next": {
+                "observation": torch.randn(B, T, obs_dim, generator=g),
+                "reward": torch.randn(B, T, 1, generator=g),
+                "done": done,
+                "terminated": terminated,
+            },
+        },
+        [B, T],
+    )
+
+
+def critic(obs_dim=4):
+    torch.manual_seed(1)
+    return ValueOperator(nn.Linear(obs_dim, 1), in_keys=["observation"])
+
+
+def actor(obs_dim=4):
+    torch.manual_seed(2)
+    return ProbabilisticActor(
+        TensorDictModule(nn.Linear(obs_dim, 2), ["observation"], ["logits"]),
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        return_log_prob=True,
+    )
+
+
+def test_reward_to_go_without_critic():
+    td = make_batch()
+    RewardToGoEstimator(gamma=0.9)(td)
+    expected = reward_to_go(td["next", "reward"], td["next", "done"], 0.9)
+    torch.testing.assert_close(td["advantage"], expected)
+    torch.testing.assert_close(td["value_target"], expected)
+
+
+def test_full_return_without_critic():
+    td = make_batch()
+    FullReturnEstimator(gamma=0.9)(td)
+    torch.testing.assert_close(td["advantage"], full_return(td["next", "reward"], td["next", "done"], 0.9))
+    torch.testing.assert_close(td["value_target"], reward_to_go(td["next", "reward"], td["next", "done"], 0.9))
+
+
+def test_with_critic_advantage_is_return_minus_value():
+    td = make_batch()
+    v = critic()
+    RewardToGoEstimator(gamma=0.9, value_network=v)(td)
+    with torch.no_grad():
+        value = v(td.select("observation"))["state_value"]
+        next_value = v(td["next"].select("observation"))["state_value"]
+    T = td.shape[1]
+    ret = n_step_return(td["next", "reward"], next_value, td["next", "done"], td["next", "terminated"], 0.9, T)
+    torch.testing.assert_close(td["value_target"], ret)
+    torch.testing.assert_close(td["advantage"], ret - value)
+    assert not td["advantage"].requires_grad
+
+
+def test_reward_to_go_with_critic_is_td1():
+    td = make_batch()
+    v = critic()
+    ours = RewardToGoEstimator(gamma=0.95, value_network=v)(td.clone())
+    theirs = TD1Estimator(gamma=0.95, value_network=v)(td.clone())
+    torch.testing.assert_close(ours["advantage"], theirs["advantage"], atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("n,peer", [(1, TD0Estimator), (100, TD1Estimator)])
+def test_n_step_equals_torchrl_td0_td1(n, peer):
+    td = make_batch()
+    v = critic()
+    ours = NStepEstimator(gamma=0.9, n=n, value_network=v)(td.clone())
+    theirs = peer(gamma=0.9, value_network=v)(td.clone())
+    torch.testing.assert_close(ours["value_target"], theirs["value_target"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ours["advantage"], theirs["advantage"], atol=1e-5, rtol=1e-5)
+
+
+def test_n_step_without_network_reads_values():
+    td = make_batch()
+    td["state_value"] = torch.randn(3, 9, 1)
+    td["next", "state_value"] = torch.randn(3, 9, 1)
+    NStepEstimator(gamma=0.9, n=3)(td)
+    ret = n_step_return(td["next", "reward"], td["next", "state_value"], td["next", "done"], td["next", "terminated"],
+                        0.9, 3)
+    torch.testing.assert_close(td["advantage"], ret - td["state_value"])
+    with pytest.raises(KeyError, match="state_value"):
+        NStepEstimator(gamma=0.9, n=3)(make_batch())
+
+
+def test_normalization_respects_mask():
+    td = make_batch()
+    mask = torch.zeros(3, 9, dtype=torch.bool)
+    mask[:, :5] = True
+    td["mask"] = mask
+    RewardToGoEstimator(gamma=0.9, normalize_advantage=True)(td)
+    adv = td["advantage"][mask]
+    assert abs(adv.mean().item()) < 1e-5 and abs(adv.std(correction=0).item() - 1) < 1e-4
+    assert abs(td["advantage"].mean().item()) > 1e-3  # the unmasked entries were not part of the statistics
+
+
+def test_set_keys_and_bad_input():
+    td = make_batch().rename_key_(("next", "reward"), ("next", "r"))
+    est = RewardToGoEstimator(gamma=0.9)
+    with pytest.raises(KeyError, match="reward"):
+        est(td)
+    est.set_keys(reward="r", advantage="adv", value_target="vt")
+    est(td)
+    assert "adv" in td.keys() and "vt" in td.keys()
+    with pytest.raises(ValueError, match="gamma"):
+        RewardToGoEstimator(gamma=1.5)
+    with pytest.raises(ValueError, match="batch_size"):
+        RewardToGoEstimator(gamma=0.9)(TensorDict({}, []))
+
+
+@pytest.mark.parametrize("loss_cls", [A2CLoss, ClipPPOLoss])
+@pytest.mark.parametrize("make", ["instance", "class"])
+@pytest.mark.parametrize("est_cls", [RewardToGoEstimator, FullReturnEstimator, NStepEstimator])
+def test_plugs_into_torchrl_losses(loss_cls, make, est_cls):
+    a, v = actor(), critic()
+    loss = loss_cls(a, v)
+    kwargs = {"gamma": 0.9, **({"n": 3} if est_cls is NStepEstimator else {})}
+    if make == "instance":
+        loss.make_value_estimator(est_cls(value_network=v, **kwargs))
+    else:
+        loss.make_value_estimator(est_cls, value_network=v, **kwargs)
+    assert isinstance(loss.value_estimator, est_cls)
+    td = make_batch()
+    out = loss(td)
+    total = out["loss_objective"] + out["loss_critic"]
+    total.backward()
+    assert all(p.grad is not None for p in a.parameters())
+    assert all(p.grad is not None for p in v.parameters())
+    # the advantage the loss used is ours: recompute it and compare with a direct call
+    expected = est_cls(value_network=v, **kwargs)(make_batch())["advantage"]
+    td2 = make_batch()
+    loss.value_estimator(td2)
+    torch.testing.assert_close(td2["advantage"], expected)
