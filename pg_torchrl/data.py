@@ -91,12 +91,12 @@ def minibatches(
     if epochs == 1 and num_minibatches == 1:
         yield batch
         return
-    n = batch.numel()
+    n = batch.batch_size.numel()
     size = n // num_minibatches
     if size < 1:
         raise ValueError(f"cannot split {n} transitions into {num_minibatches} minibatches")
     rb = ReplayBuffer(
-        storage=LazyTensorStorage(n, device=batch.device),
+        storage=LazyTensorStorage(n, device=batch.device or "cpu"),
         sampler=SamplerWithoutReplacement(drop_last=True),
         batch_size=size,
     )

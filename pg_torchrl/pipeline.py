@@ -129,8 +129,9 @@ class ReinforceUpdater(Updater):
             batch = self.episodes(batch)
         self.estimator(batch)
         flat = batch[batch.get("mask")] if self.episodes is not None else batch.reshape(-1)
-        logs: dict[str, float] = {"train/transitions": float(flat.numel())}
-        if flat.numel() == 0:
+        n = flat.batch_size.numel()  # (TensorDict.numel() is 1 for an empty batch)
+        logs: dict[str, float] = {"train/transitions": float(n)}
+        if n == 0:
             return logs  # no episode has finished yet: nothing unbiased to train on
         for mb in minibatches(flat, epochs=self.cfg.optim.epochs, num_minibatches=self.cfg.optim.num_minibatches):
             out = self.loss(mb)

@@ -1,0 +1,86 @@
+"""Every config in configs/ loads; bad keys, types and values fail naming them."""
+from pathlib import Path
+
+import pytest
+
+from pg_torchrl.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
+
+CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.yaml"))
+
+
+def test_there_are_configs():
+    assert len(CONFIGS) >= 2
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_every_config_loads(path):
+    cfg = load_config(path)
+    assert isinstance(cfg, TrainConfig)
+    assert from_dict(to_dict(cfg)) == cfg
+
+
+def test_overrides_apply():
+    cfg = load_config(CONFIGS[0], ["seed=3", "loss.entropy_coeff=0.01", "optim.lr=3e-4"])
+    assert (cfg.seed, cfg.loss.entropy_coeff, cfg.optim.lr) == (3, 0.01, 3e-4)
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("bogus=1", "bogus"),
+        ("loss.entropy=0.1", "loss.entropy"),
+        ("seed=abc", "seed"),
+        ("env.num_envs=2.5", "env.num_envs"),
+        ("env.id=CartPole-v9", "CartPole-v9"),
+        ("env.id=Taxi-v3", "Taxi-v3"),
+        ("env.id=FrozenLake-v1", "observation space"),
+        ("estimator.name=td7", "estimator.name"),
+        ("estimator.gamma=1.5", "estimator.gamma"),
+        ("algorithm=dqn", "algorithm"),
+        ("collector.frames_per_batch=4001", "multiple of env.num_envs"),
+        ("estimator.name=n_step", "model.critic"),
+        ("optim.lr=-1.0", "optim.lr"),
+        ("logger.backend=wandb2", "logger.backend"),
+        ("noequals", "key=value"),
+    ],
+)
+def test_errors_name_the_key(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(CONFIGS[0], [override])
+
+
+def test_unknown_key_in_file(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("algorithm: reinforce\nenv:\n  idd: CartPole-v1\n")
+    with pytest.raises(ConfigError, match="env.idd"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.yaml")
+
+
+class _MultiDiscreteEnv:
+    """A registered env whose action space the policies cannot serve."""
+
+    def __new__(cls, **kwargs):
+        import gymnasium as gym
+        import numpy as np
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+            action_space = gym.spaces.MultiDiscrete([2, 3])
+
+            def reset(self, *, seed=None, options=None):
+                return np.zeros(3, np.float32), {}
+
+            def step(self, action):
+                return np.zeros(3, np.float32), 0.0, True, False, {}
+
+        return Env()
+
+
+def test_unservable_action_space():
+    import gymnasium as gym
+
+    gym.register("PgTorchrlTestMultiDiscrete-v0", entry_point=_MultiDiscreteEnv)
+    with pytest.raises(ConfigError, match="action space MultiDiscrete"):
+        load_config(CONFIGS[0], ["env.id=PgTorchrlTestMultiDiscrete-v0"])

@@ -1,0 +1,97 @@
+"""VectorGymEnv against gymnasium's own envs, step for step."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env, make_vector_env
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1", "Acrobot-v1"])
+def test_specs(env_id):
+    check_env_specs(make_env(env_id, 3, seed=0))
+
+
+def test_cartpole_matches_gymnasium_step_for_step_across_resets():
+    """One sub-env against gymnasium's CartPoleEnv: same seed, same actions, same observations, rewards,
+    terminations and resets (the masked reset draws the start state from the same generator)."""
+    env = make_env("CartPole-v1", 1, seed=123)
+    ref = gym.make("CartPole-v1")
+    obs_ref, _ = ref.reset(seed=123)
+    td = env.reset()
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(400):
+        np.testing.assert_allclose(td["observation"][0].numpy(), obs_ref, rtol=0, atol=0)
+        a = int(rng.integers(2))
+        td["action"] = torch.tensor([a])
+        td, td_next = env.step_and_maybe_reset(td)
+        obs_ref, r, te, tr, _ = ref.step(a)
+        assert td["next", "reward"].item() == r
+        assert td["next", "terminated"].item() == te and td["next", "truncated"].item() == tr
+        np.testing.assert_allclose(td["next", "observation"][0].numpy(), obs_ref, atol=0)
+        if te or tr:
+            obs_ref, _ = ref.reset()
+            episodes += 1
+        td = td_next
+    assert episodes >= 5
+
+
+def test_truncation_is_not_termination():
+    # a crude controller that pushes against the pole survives to the 500-step time limit
+    env = make_env("CartPole-v1", 2, seed=0)
+
+    def policy(td):
+        o = td["observation"]
+        td["action"] = (o[:, 2] + 0.5 * o[:, 3] > 0).long()
+        return td
+
+    r = env.rollout(500, policy, break_when_any_done=False)
+    truncated = r["next", "truncated"]
+    terminated = r["next", "terminated"]
+    assert truncated[:, -1].all() and not terminated.any()
+    assert torch.equal(r["next", "done"], truncated | terminated)
+    assert r["next", "episode_reward"][:, -1].flatten().tolist() == [500.0, 500.0]
+
+
+def test_partial_reset_leaves_other_envs_alone():
+    env = make_env("CartPole-v1", 4, seed=0)
+    r = env.rollout(200, break_when_any_done=False)
+    d = r["next", "done"].squeeze(-1)
+    b, t = d.nonzero()[0].tolist()
+    assert r["step_count"][b, t + 1].item() == 0  # reset
+    others = [i for i in range(4) if not d[i, t]]
+    for o in others:  # continued from where they were
+        torch.testing.assert_close(r["observation"][o, t + 1], r["next", "observation"][o, t])
+
+
+def test_sync_vector_env_for_other_ids():
+    vec = make_vector_env("MountainCar-v0", 2)
+    assert isinstance(vec, gym.vector.SyncVectorEnv)
+    env = VectorGymEnv(vec)
+    r = env.rollout(250, break_when_any_done=False)
+    # MountainCar's time limit is 200 steps: a truncation without termination, then a reset
+    assert r["next", "truncated"][:, 199].all()
+    assert not r["next", "done"][:, :199].any()
+
+
+def test_autoreset_env_is_refused():
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        VectorGymEnv(gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="sync"))
+
+
+def test_collector_over_vector_env():
+    env = make_env("CartPole-v1", 8, seed=0)
+    c = Collector(env, None, frames_per_batch=256, total_frames=512, auto_register_policy_transforms=False)
+    batches = list(c)
+    c.shutdown()
+    assert [b.shape for b in batches] == [torch.Size([8, 32])] * 2
+
+
+def test_obs_norm_standardizes():
+    norm = fit_obs_norm("MountainCar-v0", steps=100)
+    env = make_env("MountainCar-v0", 4, seed=1, obs_norm=norm)
+    obs = env.rollout(100, break_when_any_done=False)["observation"].reshape(-1, 2)
+    assert obs.mean(0).abs().max() < 1.0 and (obs.std(0) - 1).abs().max() < 0.6

@@ -1,0 +1,150 @@
+"""The pipeline and the CLI end to end on tiny budgets; failure paths; a CartPole learning test."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from pg_torchrl import cli
+from pg_torchrl.config import load_config
+from pg_torchrl.pipeline import (
+    NonFiniteLossError,
+    Trainer,
+    gradient_step,
+    load_checkpoint,
+    save_checkpoint,
+    trainer_from_checkpoint,
+)
+
+ROOT = Path(__file__).parent.parent
+CONFIG = ROOT / "configs" / "reinforce_cartpole.yaml"
+
+
+def tiny(tmp_path, *extra):
+    return load_config(CONFIG, [
+        "collector.frames_per_batch=800", "collector.total_frames=2400", "eval.episodes=3", "eval.interval=2",
+        "logger.checkpoint_interval=1", "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=run",
+        *extra,
+    ])
+
+
+def test_cli_train_then_evaluate(tmp_path, capsys):
+    rc = cli.main(["train", str(CONFIG), "collector.frames_per_batch=800", "collector.total_frames=1600",
+                   "eval.episodes=2", f"logger.run_dir={tmp_path}", "logger.name=cli", "logger.progress=false",
+                   "seed=3", "loss.entropy_coeff=0.01"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "final evaluation return" in out and "learning curve" in out
+    run = tmp_path / "cli"
+    assert (run / "learning_curve.png").stat().st_size > 1000
+    assert (run / "checkpoint.pt").is_file() and (run / "config.yaml").is_file()
+    assert any((run / "logs").rglob("*.csv"))
+    state = load_checkpoint(run / "checkpoint.pt")
+    assert state["config"]["seed"] == 3 and state["config"]["loss"]["entropy_coeff"] == 0.01
+    assert state["frames"] == 1600
+    rc = cli.main(["evaluate", str(run / "checkpoint.pt"), "--episodes", "3", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert rc == 0 and result["episodes"] == 3 and len(result["returns"]) == 3
+    assert cli.main(["plot", str(run / "checkpoint.pt"), "--out", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").is_file()
+
+
+def test_cli_errors_exit_2(tmp_path, capsys):
+    assert cli.main(["train", str(CONFIG), "bogus.key=1"]) == 2
+    assert "bogus" in capsys.readouterr().err
+    assert cli.main(["evaluate", str(tmp_path / "none.pt")]) == 2
+
+
+def test_console_script_is_installed():
+    out = subprocess.run([sys.executable, "-m", "pg_torchrl.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "train" in out.stdout
+
+
+def test_checkpoint_restores_the_policy(tmp_path):
+    trainer = Trainer(tiny(tmp_path))
+    trainer.train()
+    restored, state = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    for p, q in zip(trainer.actor.parameters(), restored.actor.parameters()):
+        assert torch.equal(p, q)
+    assert state["iteration"] == 3
+    assert "optimizer" in state["updater"]
+
+
+def test_full_return_and_critic_variants_run(tmp_path):
+    for extra in (["estimator.name=full_return"], ["model.critic=true", "optim.critic_lr=1e-3"],
+                  ["model.critic=true", "estimator.name=gae"], ["model.critic=true", "estimator.name=n_step"],
+                  ["optim.epochs=2", "optim.num_minibatches=2", "model.critic=true"]):
+        summary = Trainer(tiny(tmp_path / "_".join(extra).replace("=", "-"), *extra)).train()
+        assert torch.isfinite(torch.tensor(summary["eval_return"]))
+
+
+def test_continuous_actions_run(tmp_path):
+    cfg = load_config(CONFIG, [
+        "env.id=Pendulum-v1", "env.num_envs=4", "collector.frames_per_batch=400", "collector.total_frames=800",
+        "eval.episodes=2", "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=pendulum",
+        "env.normalize_obs=true",
+    ])
+    summary = Trainer(cfg).train()
+    assert -2000 < summary["eval_return"] < 0  # Pendulum returns are negative, ≥ −16.3 per step
+
+
+def test_non_finite_loss_stops_naming_term_and_iteration(tmp_path, monkeypatch):
+    trainer = Trainer(tiny(tmp_path))
+    loss = trainer.updater.loss
+    original = type(loss).forward
+    calls = {"n": 0}
+
+    def poisoned(self, td):
+        out = original(self, td)
+        calls["n"] += 1
+        if calls["n"] >= 2:
+            out.set("loss_objective", out["loss_objective"] * float("nan"))
+        return out
+
+    monkeypatch.setattr(type(loss), "forward", poisoned)
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    with pytest.raises(NonFiniteLossError, match=r"loss_objective is nan at iteration 2"):
+        trainer.train()
+    # the checkpoint of iteration 1 is intact and holds finite parameters
+    state = load_checkpoint(ckpt)
+    assert state["iteration"] == 1
+    assert all(torch.isfinite(v).all() for v in state["actor"].values() if v.is_floating_point())
+    assert all(torch.isfinite(p).all() for p in trainer.actor.parameters())
+
+
+def test_gradient_step_refuses_non_finite_terms():
+    p = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.Adam([p], lr=0.1)
+    from tensordict import TensorDict
+
+    losses = TensorDict({"loss_objective": p.sum(), "loss_critic": p.sum() * float("inf")}, [])
+    with pytest.raises(NonFiniteLossError, match="loss_critic is inf at iteration 7"):
+        gradient_step(losses, opt, [p], 1.0, 7)
+    assert torch.equal(p.data, torch.ones(3))
+
+
+def test_interrupted_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"x": torch.arange(3)})
+
+    def broken_save(obj, f, *args, **kwargs):
+        f.write(b"partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(path, {"x": torch.arange(5)})
+    monkeypatch.undo()
+    assert torch.equal(load_checkpoint(path)["x"], torch.arange(3))
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_reinforce_learns_cartpole(tmp_path):
+    """Critic-free REINFORCE with reward-to-go: ≥ 250 deterministic return within 48k env steps
+    (measured: 325–500 over seeds 0–4)."""
+    cfg = load_config(CONFIG, ["collector.total_frames=48000", "eval.interval=0", "logger.checkpoint_interval=0",
+                               "logger.backend=none", "logger.progress=false", f"logger.run_dir={tmp_path}"])
+    summary = Trainer(cfg).train()
+    assert summary["eval_return"] >= 250
