@@ -1,6 +1,7 @@
 """``pg-torchrl train | evaluate | plot``.
 
     pg-torchrl train configs/reinforce_cartpole.yaml seed=3 loss.entropy_coeff=0.01
+    pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
     pg-torchrl evaluate runs/<run>/checkpoint.pt --episodes 10
     pg-torchrl plot runs/<run>/checkpoint.pt
 """
@@ -14,10 +15,23 @@ from pg_torchrl.config import ConfigError, load_config
 
 
 def _train(args: argparse.Namespace) -> int:
-    from pg_torchrl.pipeline import NonFiniteLossError, Trainer
+    from pg_torchrl.pipeline import Trainer
 
-    cfg = load_config(args.config, args.overrides)
-    trainer = Trainer(cfg)
+    return _run(Trainer(load_config(args.config, args.overrides)))
+
+
+def _resume(args: argparse.Namespace) -> int:
+    from pg_torchrl.pipeline import trainer_from_checkpoint
+
+    trainer, state = trainer_from_checkpoint(args.checkpoint, args.overrides, resume=True)
+    print(f"resuming from iteration {state['iteration']} ({state['frames']} frames)", flush=True)
+    return _run(trainer)
+
+
+def _run(trainer) -> int:
+    from pg_torchrl.pipeline import NonFiniteLossError
+
+    cfg = trainer.cfg
     print(f"training {cfg.algorithm} ({cfg.estimator.name}) on {cfg.env.id} for {cfg.collector.total_frames} "
           f"frames; run directory: {trainer.run_dir}", flush=True)
     try:
@@ -26,7 +40,8 @@ def _train(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"\ninterrupted; the last checkpoint is in {trainer.run_dir}", file=sys.stderr)
+        print(f"\ninterrupted at {trainer.frames} frames; checkpoint saved: {trainer.run_dir / 'checkpoint.pt'} "
+              f"(continue with: pg-torchrl resume {trainer.run_dir / 'checkpoint.pt'})", file=sys.stderr)
         return 130
     print(f"final evaluation return: {summary['eval_return']:.1f} ± {summary['eval_return_std']:.1f} "
           f"over {cfg.eval.episodes} episodes after {summary['frames']} frames "
@@ -40,7 +55,7 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from pg_torchrl.pipeline import evaluate, trainer_from_checkpoint
 
-    trainer, state = trainer_from_checkpoint(args.checkpoint, episodes=args.episodes)
+    trainer, state = trainer_from_checkpoint(args.checkpoint, [f"eval.episodes={args.episodes}"])
     returns = evaluate(trainer.actor, trainer.eval_env)
     result = {
         "env": trainer.cfg.env.id,
@@ -78,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("config", help="a YAML file, e.g. configs/reinforce_cartpole.yaml")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. seed=3 loss.entropy_coeff=0.01")
     p.set_defaults(func=_train)
+    p = sub.add_parser("resume", help="continue an interrupted or finished run from its checkpoint")
+    p.add_argument("checkpoint")
+    p.add_argument("overrides", nargs="*", help="key=value, e.g. collector.total_frames=400000")
+    p.set_defaults(func=_resume)
     p = sub.add_parser("evaluate", help="deterministic episodes of a checkpoint's policy, true return")
     p.add_argument("checkpoint")
     p.add_argument("--episodes", type=int, default=10)

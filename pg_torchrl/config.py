@@ -16,7 +16,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.envs import check_env_id
 
-__all__ = ["TrainConfig", "ConfigError", "load_config", "validate", "to_dict", "from_dict"]
+__all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict"]
 
 ALGORITHMS = ("reinforce",)
 ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
@@ -127,6 +127,15 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         except Exception as err:  # YAML syntax
             raise ConfigError(f"{path}: cannot parse YAML: {err}") from None
         cfg = _merge(cfg, data, str(path))
+    return _finish(cfg, overrides)
+
+
+def apply_overrides(cfg: TrainConfig, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
+    """``cfg`` with ``key=value`` overrides applied, validated."""
+    return _finish(OmegaConf.structured(cfg), overrides)
+
+
+def _finish(cfg: DictConfig, overrides) -> TrainConfig:
     bad = [o for o in overrides if "=" not in o or o.startswith("=")]
     if bad:
         raise ConfigError(f"overrides must look like key=value, got {bad}")

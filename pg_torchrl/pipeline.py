@@ -270,8 +270,27 @@ class Trainer:
             "config": to_dict(self.cfg),
             "iteration": self.iteration,
             "frames": self.frames,
-            "history": self.history.__dict__,
+            "history": dict(self.history.__dict__),
+            "torch_rng": torch.get_rng_state(),
         }
+
+    def load_state_dict(self, state: dict, *, weights_only: bool = False) -> None:
+        """Restore the networks and observation statistics; unless ``weights_only``, also the optimizer,
+        the carried episodes, the counters, the history and the RNG, so that :meth:`train` resumes."""
+        self.actor.load_state_dict(state["actor"])
+        if self.critic is not None:
+            if state["critic"] is None:
+                raise ValueError("the checkpoint has no critic but the config asks for one (model.critic)")
+            self.critic.load_state_dict(state["critic"])
+        if self.obs_norm is not None and state["obs_norm"] is not None:
+            self.obs_norm.load_state_dict(state["obs_norm"])
+            self.eval_env.transform[-1].load_state_dict(state["obs_norm"])
+        if weights_only:
+            return
+        self.updater.load_state_dict(state["updater"])
+        self.iteration, self.frames = state["iteration"], state["frames"]
+        self.history = History(**state["history"])
+        torch.set_rng_state(state["torch_rng"])
 
     def checkpoint(self) -> Path:
         path = self.run_dir / "checkpoint.pt"
@@ -289,27 +308,32 @@ class Trainer:
     def train(self) -> dict:
         cfg = self.cfg
         (self.run_dir / "config.yaml").write_text(_yaml(to_dict(cfg)))
+        remaining = cfg.collector.total_frames - self.frames  # < total when resuming
         collector = Collector(
             self.env,
             self.actor,
             frames_per_batch=cfg.collector.frames_per_batch,
-            total_frames=cfg.collector.total_frames,
+            total_frames=max(remaining, cfg.collector.frames_per_batch),
             device=cfg.device,
             auto_register_policy_transforms=False,
         )
         bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
+        bar.update(self.frames)
         last_return = float("nan")
+        update_seconds, start_frames, consistent = 0.0, self.frames, True
         start = time.perf_counter()
         try:
-            for batch in collector:  # [B, T]
-                self.iteration += 1
-                self.frames += batch.numel()
+            for batch in collector if remaining > 0 else ():  # [B, T]
+                n = batch.numel()
                 done = batch.get(("next", "done")).squeeze(-1)
                 if done.any():
                     last_return = float(batch.get(("next", "episode_reward"))[done].mean())
-                logs = self.updater(batch, self.iteration)
+                t_update, consistent = time.perf_counter(), False
+                logs = self.updater(batch, self.iteration + 1)
                 collector.update_policy_weights_()
-                fps = self.frames / (time.perf_counter() - start)
+                self.iteration, self.frames, consistent = self.iteration + 1, self.frames + n, True
+                update_seconds += time.perf_counter() - t_update
+                fps = (self.frames - start_frames) / (time.perf_counter() - start)
                 self.history.frames.append(self.frames)
                 self.history.train_return.append(last_return)
                 logs.update({"train/episode_return": last_return, "train/fps": fps})
@@ -318,11 +342,17 @@ class Trainer:
                     self.evaluate()
                 if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
                     self.checkpoint()
-                bar.update(batch.numel())
+                bar.update(n)
                 postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
                 if self.history.eval_return:
                     postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
                 bar.set_postfix(postfix)
+        except KeyboardInterrupt:
+            # Outside an update the state is that of the last finished iteration: keep it (resume with
+            # `pg-torchrl resume`). Inside one, parameters may be half-stepped: keep the last checkpoint.
+            if consistent:
+                self.checkpoint()
+            raise
         finally:
             bar.close()
             collector.shutdown()
@@ -335,7 +365,8 @@ class Trainer:
             "eval_return_std": eval_std,
             "frames": self.frames,
             "train_seconds": train_seconds,
-            "fps": self.frames / train_seconds,
+            "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
+            "fps": (self.frames - start_frames) / train_seconds,
             "run_dir": str(self.run_dir),
             "checkpoint": str(ckpt),
             "learning_curve": str(png),
@@ -362,20 +393,19 @@ def _yaml(data: dict) -> str:
     return OmegaConf.to_yaml(OmegaConf.create(data))
 
 
-def trainer_from_checkpoint(path: str | Path, **overrides) -> tuple[Trainer, dict]:
-    """Rebuild a Trainer's actor / critic / obs-norm from a checkpoint (for evaluation)."""
-    from pg_torchrl.config import from_dict
+def trainer_from_checkpoint(
+    path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, resume: bool = False
+) -> tuple[Trainer, dict]:
+    """Rebuild a Trainer from a checkpoint: its config (with ``key=value`` overrides, e.g.
+    ``eval.episodes=20`` or a larger ``collector.total_frames``), networks and observation statistics;
+    with ``resume=True`` also the optimizer, counters and history, so that ``train()`` continues the run
+    in the checkpoint's directory."""
+    from pg_torchrl.config import apply_overrides, from_dict
 
     state = load_checkpoint(path)
-    cfg = from_dict(state["config"])
-    for key, value in overrides.items():
-        setattr(cfg.eval, key, value)
-    cfg.logger.backend = "none"
+    cfg = apply_overrides(from_dict(state["config"]), overrides)
+    if not resume:
+        cfg.logger.backend = "none"
     trainer = Trainer(cfg, run_dir=Path(path).parent)
-    trainer.actor.load_state_dict(state["actor"])
-    if trainer.critic is not None and state["critic"] is not None:
-        trainer.critic.load_state_dict(state["critic"])
-    if trainer.obs_norm is not None and state["obs_norm"] is not None:
-        trainer.obs_norm.load_state_dict(state["obs_norm"])
-        trainer.eval_env.transform[-1].load_state_dict(state["obs_norm"])
+    trainer.load_state_dict(state, weights_only=not resume)
     return trainer, state

@@ -148,3 +148,47 @@ def test_reinforce_learns_cartpole(tmp_path):
                                "logger.backend=none", "logger.progress=false", f"logger.run_dir={tmp_path}"])
     summary = Trainer(cfg).train()
     assert summary["eval_return"] >= 250
+
+
+def test_interrupt_saves_a_resumable_checkpoint(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while collecting: the state of the last finished iteration is saved and resumes."""
+    trainer = Trainer(tiny(tmp_path, "logger.checkpoint_interval=0", "eval.interval=0"))
+    # interrupt while the collector gathers the third batch (outside an update)
+    from pg_torchrl import envs
+
+    steps = {"n": 0}
+    original_step = envs.VectorGymEnv._step
+
+    def step(self, td):
+        steps["n"] += 1
+        if steps["n"] == 2 * 100 + 50:  # 800 frames / 8 envs = 100 steps per batch
+            raise KeyboardInterrupt
+        return original_step(self, td)
+
+    monkeypatch.setattr(envs.VectorGymEnv, "_step", step)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    monkeypatch.undo()
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    state = load_checkpoint(ckpt)
+    assert (state["iteration"], state["frames"]) == (2, 1600)
+    for k, v in trainer.actor.state_dict().items():
+        assert torch.equal(state["actor"][k], v)
+    # resume to the original budget, then extend it
+    assert cli.main(["resume", str(ckpt), "logger.progress=false"]) == 0
+    assert "resuming from iteration 2" in capsys.readouterr().out
+    state = load_checkpoint(ckpt)
+    assert (state["iteration"], state["frames"]) == (3, 2400)
+    assert state["history"]["frames"] == [800, 1600, 2400]
+    assert cli.main(["resume", str(ckpt), "collector.total_frames=4000", "logger.progress=false"]) == 0
+    assert load_checkpoint(ckpt)["frames"] == 4000
+
+
+def test_resume_restores_optimizer_state(tmp_path):
+    trainer = Trainer(tiny(tmp_path))
+    trainer.train()
+    resumed, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt", resume=True)
+    a = trainer.updater.optimizer.state_dict()["state"]
+    b = resumed.updater.optimizer.state_dict()["state"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k]["exp_avg"], b[k]["exp_avg"]) for k in a)
+    assert resumed.frames == trainer.frames and resumed.iteration == trainer.iteration

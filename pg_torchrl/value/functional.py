@@ -165,6 +165,8 @@ def n_step_return(
     _check_gamma(gamma)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if n == 1:  # TD(0): rₜ + γ (1 − terminatedₜ) V(s'ₜ), no window to sum
+        return reward + gamma * (~terminated.bool()).to(next_state_value.dtype) * next_state_value
     r = _to_last(reward, time_dim).to(_work_dtype(reward))
     v = _to_last(next_state_value, time_dim).to(r.dtype)
     d = _to_last(done, time_dim).bool()
