@@ -137,3 +137,77 @@ def test_minibatches_cover_the_batch_without_replacement():
     assert torch.equal(only["i"], td["i"])
     reference = reward_to_go(torch.ones(1, 3, 1), torch.zeros(1, 3, 1, dtype=torch.bool), 1.0)
     assert reference.flatten().tolist() == [3.0, 2.0, 1.0]
+
+
+class CountdownEnv:
+    """A crafted env: episodes of fixed lengths 3, 6, 2, 5, 3, 6, ... steps, reward 1 per step,
+    observation (steps left, 1). Built as a TorchRL EnvBase with one sub-env."""
+
+    @staticmethod
+    def make():
+        from tensordict import TensorDictBase
+        from torchrl.data import Categorical as CatSpec, Composite, Unbounded
+        from torchrl.envs import EnvBase, RewardSum, TransformedEnv
+
+        lengths = [3, 6, 2, 5]
+
+        class Env(EnvBase):
+            def __init__(self):
+                super().__init__(batch_size=torch.Size([1]))
+                self.observation_spec = Composite(observation=Unbounded(shape=(1, 2)), shape=(1,))
+                self.action_spec = CatSpec(2, shape=(1,))
+                self.reward_spec = Unbounded(shape=(1, 1))
+                self.episode, self.left, self.t = -1, 0, 0
+
+            def _obs(self):
+                return torch.tensor([[float(self.left), 1.0]])
+
+            def _reset(self, td=None, **kw):
+                self.episode += 1
+                self.left = lengths[self.episode % len(lengths)]
+                z = torch.zeros(1, 1, dtype=torch.bool)
+                return TensorDict({"observation": self._obs(), "done": z, "terminated": z.clone()}, [1])
+
+            def _step(self, td: TensorDictBase):
+                self.left -= 1
+                self.t += 1
+                d = torch.tensor([[self.left == 0]])
+                return TensorDict({"observation": self._obs(), "reward": torch.ones(1, 1), "done": d,
+                                   "terminated": d.clone()}, [1])
+
+            def _set_seed(self, seed):
+                pass
+
+        return TransformedEnv(Env(), RewardSum())
+
+
+def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
+    """Through the ReinforceUpdater and a real Collector with 4-step batches: every episode is trained
+    on once, whole, with its true reward-to-go, although the batch ends cut most of them."""
+    from torchrl.collectors import Collector
+
+    from pg_torchrl.config import load_config
+    from pg_torchrl.pipeline import ReinforceUpdater
+
+    cfg = load_config(None, ["estimator.gamma=1.0", "estimator.normalize_advantage=false"])
+    env = CountdownEnv.make()
+    act = ProbabilisticActor(TensorDictModule(nn.Linear(2, 2), ["observation"], ["logits"]), in_keys=["logits"],
+                             distribution_class=Categorical, return_log_prob=True)
+    updater = ReinforceUpdater(cfg, act, None, RewardToGoEstimator(gamma=1.0))
+    trained = []
+    original = ReinforceLoss.forward
+
+    def record(self, td):
+        trained.append(td.select("observation", "advantage").clone())
+        return original(self, td)
+
+    monkeypatch.setattr(ReinforceLoss, "forward", record)
+    collector = Collector(env, act, frames_per_batch=4, total_frames=28, auto_register_policy_transforms=False)
+    for i, batch in enumerate(collector):
+        updater(batch, i + 1)
+    collector.shutdown()
+    data = torch.cat(trained)
+    # the observation is (steps left before the step, 1): an uncut episode's reward-to-go equals it
+    torch.testing.assert_close(data["advantage"].squeeze(-1), data["observation"][:, 0])
+    # 28 steps: episodes 3+6+2+5+3+6+2 = 27 finished steps, the first step of the next one carried over
+    assert data.shape[0] == 27 and updater.episodes.carried_steps == 1
