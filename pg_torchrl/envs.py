@@ -5,7 +5,10 @@ envs (see DESIGN.md's measured facts); the collector costs a roughly fixed time 
 comes from stepping many envs per call in one process. :class:`VectorGymEnv` steps a gymnasium
 ``VectorEnv`` — CartPole's numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other
 id — with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any
-batched env, and ``terminated`` / ``truncated`` are kept apart.
+batched env, and ``terminated`` / ``truncated`` are kept apart. It also keeps each episode's running
+true return and length (``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and
+``StepCounter`` transforms write) in numpy: the two transforms cost ~0.23 ms per collector step here,
+a quarter of the step (measured: 8.8k → 11.4k frames/s on CartPole ×8 with the policy).
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 from gymnasium.vector import AutoresetMode
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import Compose, EnvBase, ObservationNorm, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import EnvBase, ObservationNorm, TransformedEnv
 
 __all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id"]
 
@@ -89,8 +92,10 @@ class VectorGymEnv(EnvBase):
     """A batched TorchRL env over a gymnasium ``VectorEnv`` whose autoreset is disabled.
 
     Batch size ``[num_envs]``; keys ``"observation"``, ``"action"``, ``("next", "reward")`` ``[N, 1]``,
-    ``done`` = ``terminated | truncated``, ``terminated``, ``truncated`` ``[N, 1]``. Partial resets (the
-    ``"_reset"`` mask the collector passes) map onto ``reset(options={"reset_mask": mask})``.
+    ``done`` = ``terminated | truncated``, ``terminated``, ``truncated`` ``[N, 1]``, and the episode's
+    running true return ``"episode_reward"`` (float ``[N, 1]``, including the step's reward) and length
+    ``"step_count"`` (int64 ``[N, 1]``), both 0 after a reset. Partial resets (the ``"_reset"`` mask the
+    collector passes) map onto ``reset(options={"reset_mask": mask})``.
 
     Args:
         vec_env: e.g. from :func:`make_vector_env`.
@@ -108,6 +113,8 @@ class VectorGymEnv(EnvBase):
         self.vec_env = vec_env
         self.observation_spec = Composite(
             observation=_space_to_spec(vec_env.single_observation_space, (n,), name="observation"),
+            episode_reward=Unbounded(shape=(n, 1), dtype=torch.float32),
+            step_count=Unbounded(shape=(n, 1), dtype=torch.int64),
             shape=(n,),
         )
         self.action_spec = _space_to_spec(vec_env.single_action_space, (n,), name="action")
@@ -115,6 +122,8 @@ class VectorGymEnv(EnvBase):
         flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(n,))
         self._seed: int | None = None
+        self._return = np.zeros(n, dtype=np.float64)
+        self._length = np.zeros(n, dtype=np.int64)
         self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
 
     def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
@@ -125,16 +134,27 @@ class VectorGymEnv(EnvBase):
     def _obs(self, obs: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(obs, dtype=torch.float32, device=self.device)
 
+    def _episode_stats(self) -> dict[str, torch.Tensor]:
+        return {
+            "episode_reward": torch.as_tensor(self._return, dtype=torch.float32).reshape(-1, 1),
+            "step_count": torch.as_tensor(self._length).reshape(-1, 1).clone(),
+        }
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None or self._seed is not None:
             obs, _ = self.vec_env.reset(seed=self._seed)
             self._seed = None
+            self._return[:] = 0.0
+            self._length[:] = 0
         else:
-            obs, _ = self.vec_env.reset(options={"reset_mask": mask.reshape(-1).cpu().numpy()})
+            mask = mask.reshape(-1).cpu().numpy()
+            obs, _ = self.vec_env.reset(options={"reset_mask": mask})
+            self._return[mask] = 0.0
+            self._length[mask] = 0
         zeros = np.zeros(self.batch_size[0], dtype=bool)
         return TensorDict(
-            {"observation": self._obs(obs), **self._flags(zeros, zeros)},
+            {"observation": self._obs(obs), **self._flags(zeros, zeros), **self._episode_stats()},
             batch_size=self.batch_size,
             device=self.device,
         )
@@ -144,11 +164,14 @@ class VectorGymEnv(EnvBase):
         if not self._discrete:
             action = action.astype(self.vec_env.single_action_space.dtype)
         obs, reward, terminated, truncated, _ = self.vec_env.step(action)
+        self._return += reward
+        self._length += 1
         return TensorDict(
             {
                 "observation": self._obs(obs),
                 "reward": torch.as_tensor(reward, dtype=torch.float32).reshape(-1, 1),
                 **self._flags(terminated, truncated),
+                **self._episode_stats(),
             },
             batch_size=self.batch_size,
             device=self.device,
@@ -168,14 +191,13 @@ def make_env(
     seed: int | None = None,
     obs_norm: ObservationNorm | None = None,
     device: str | torch.device = "cpu",
-) -> TransformedEnv:
-    """``VectorGymEnv`` + ``StepCounter`` + ``RewardSum`` (``"episode_reward"``, the true return) and, when
-    given, an ``ObservationNorm`` (its statistics are shared, e.g. between training and evaluation envs)."""
-    base = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
-    transforms = [StepCounter(), RewardSum()]
+) -> EnvBase:
+    """A :class:`VectorGymEnv` of ``num_envs`` copies of ``env_id``, wrapped in a ``TransformedEnv`` with
+    ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and
+    evaluation envs). ``"episode_reward"`` is always the true, untransformed return."""
+    env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
     if obs_norm is not None:
-        transforms.append(obs_norm)
-    env = TransformedEnv(base, Compose(*transforms))
+        env = TransformedEnv(env, obs_norm)
     if seed is not None:
         env.set_seed(seed)
     return env

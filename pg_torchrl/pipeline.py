@@ -229,9 +229,9 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm, device=cfg.device)
+        self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
         self.eval_env = make_env(
-            cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000,
-            obs_norm=self.obs_norm.clone() if self.obs_norm is not None else None, device=cfg.device,
+            cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000, obs_norm=self.eval_obs_norm, device=cfg.device
         )
         m = cfg.model
         self.actor = make_actor(self.env, hidden_sizes=m.hidden_sizes, activation=m.activation,
@@ -284,7 +284,7 @@ class Trainer:
             self.critic.load_state_dict(state["critic"])
         if self.obs_norm is not None and state["obs_norm"] is not None:
             self.obs_norm.load_state_dict(state["obs_norm"])
-            self.eval_env.transform[-1].load_state_dict(state["obs_norm"])
+            self.eval_obs_norm.load_state_dict(state["obs_norm"])
         if weights_only:
             return
         self.updater.load_state_dict(state["updater"])

@@ -192,3 +192,15 @@ def test_resume_restores_optimizer_state(tmp_path):
     b = resumed.updater.optimizer.state_dict()["state"]
     assert a.keys() == b.keys() and all(torch.equal(a[k]["exp_avg"], b[k]["exp_avg"]) for k in a)
     assert resumed.frames == trainer.frames and resumed.iteration == trainer.iteration
+
+
+def test_observation_statistics_travel_with_the_checkpoint(tmp_path):
+    trainer = Trainer(tiny(tmp_path, "env.normalize_obs=true", "seed=5"))
+    trainer.train()
+    # statistics that a refit from the same seed would not reproduce
+    trainer.obs_norm.loc.add_(1.0)
+    trainer.checkpoint()
+    restored, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    for norm in (restored.obs_norm, restored.eval_obs_norm):
+        torch.testing.assert_close(norm.loc, trainer.obs_norm.loc)
+        torch.testing.assert_close(norm.scale, trainer.obs_norm.scale)
