@@ -16,7 +16,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.envs import EnvBase, ExplorationType, ObservationNorm, set_exploration_type
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 from torchrl.objectives.value import GAE, ValueEstimatorBase
 
