@@ -40,19 +40,24 @@ def grad_of(act, td):
     return torch.cat([p.grad.flatten() for p in act.parameters()])
 
 
+def through_carry(full, est, batch_len=4):
+    """Cut ``full`` into batches, pass them through FinishedEpisodes and ``est``: the trained transitions."""
+    fe = FinishedEpisodes()
+    seen = []
+    for k in range(full.shape[1] // batch_len):
+        out = fe(full[:, batch_len * k : batch_len * (k + 1)].clone())
+        est(out)
+        seen.append(out[out["mask"]])
+    return torch.cat(seen), fe
+
+
 def test_carry_over_reconstructs_the_uncut_episodes():
     # episodes of 3, 6, 2, 5 steps; batches of 4 steps cut the second and fourth episodes (and more)
     full = stream([3, 6, 2, 5])
     est = RewardToGoEstimator(gamma=0.9)
     reference = full.clone()
     est(reference)  # returns over the uncut stream
-    fe = FinishedEpisodes()
-    seen = []
-    for k in range(4):
-        out = fe(full[:, 4 * k : 4 * (k + 1)].clone())
-        est(out)
-        seen.append(out[out["mask"]])
-    trained = torch.cat(seen)
+    trained, fe = through_carry(full, est)
     # every transition is trained on exactly once, with its uncut return
     assert trained["t"].sort().values.tolist() == list(range(16))
     order = trained["t"].argsort()
@@ -68,13 +73,7 @@ def test_dropping_or_truncating_cut_episodes_changes_the_gradient():
     ref = full.clone()
     est(ref)
     g_true = grad_of(act, ref.reshape(-1))
-    fe = FinishedEpisodes()
-    parts = []
-    for k in range(4):
-        out = fe(full[:, 4 * k : 4 * (k + 1)].clone())
-        est(out)
-        parts.append(out[out["mask"]])
-    g_carry = grad_of(act, torch.cat(parts))
+    g_carry = grad_of(act, through_carry(full, est)[0])
     torch.testing.assert_close(g_carry, g_true)
     # truncated: each batch treated as if its end finished the episode
     parts = []
