@@ -166,7 +166,7 @@ def n_step_return(
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if n == 1:  # TD(0): rₜ + γ (1 − terminatedₜ) V(s'ₜ), no window to sum
-        return reward + gamma * (~terminated.bool()).to(next_state_value.dtype) * next_state_value
+        return reward + next_state_value.masked_fill(terminated.bool(), 0.0).mul_(gamma)
     r = _to_last(reward, time_dim).to(_work_dtype(reward))
     v = _to_last(next_state_value, time_dim).to(r.dtype)
     d = _to_last(done, time_dim).bool()
