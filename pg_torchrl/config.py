@@ -191,8 +191,8 @@ def validate(cfg: TrainConfig) -> None:
              "a list of positive layer widths")
     _require(cfg.collector.frames_per_batch % cfg.env.num_envs == 0, "collector.frames_per_batch",
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
-    _require(cfg.collector.total_frames >= cfg.collector.frames_per_batch, "collector.total_frames",
-             cfg.collector.total_frames, f"at least collector.frames_per_batch={cfg.collector.frames_per_batch}")
+    _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
+             cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
     needs_critic = cfg.estimator.name in ("n_step", "gae")
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")

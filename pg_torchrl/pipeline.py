@@ -357,7 +357,10 @@ class Trainer:
             bar.close()
             collector.shutdown()
         train_seconds = time.perf_counter() - start
-        eval_mean, eval_std = self.evaluate()
+        if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
+            eval_mean, eval_std = self.history.eval_return[-1], self.history.eval_std[-1]
+        else:
+            eval_mean, eval_std = self.evaluate()
         ckpt = self.checkpoint()
         png = self.plot()
         return {

@@ -70,6 +70,8 @@ def test_checkpoint_restores_the_policy(tmp_path):
         assert torch.equal(p, q)
     assert state["iteration"] == 3
     assert "optimizer" in state["updater"]
+    # evaluated at iterations 2 and at the end (3), not twice at the end
+    assert state["history"]["eval_frames"] == [1600, 2400]
 
 
 def test_full_return_and_critic_variants_run(tmp_path):
