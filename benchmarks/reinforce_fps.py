@@ -1,9 +1,9 @@
 """REINFORCE training frames/s on CartPole-v1 (8 envs): pg_torchrl's pipeline against a plain
 gymnasium + torch loop doing the same work, in one run.
 
-    python benchmarks/reinforce_fps.py [--frames 200000] [--rounds 3]
+    python benchmarks/reinforce_fps.py [--frames 200000] [--rounds 3] [--envs 8 32]
 
-Both sides: 8 CartPole envs in one process (gymnasium's numpy ``CartPoleVectorEnv``), a 64×64 tanh
+Both sides: N CartPole envs in one process (gymnasium's numpy ``CartPoleVectorEnv``), a 64×64 tanh
 policy, batches of 4000 frames, reward-to-go with γ = 0.99 and standardized advantages, one Adam step per
 batch with gradient clipping, 1 torch thread. pg_torchrl runs ``Trainer`` from
 ``configs/reinforce_cartpole.yaml`` (TorchRL ``Collector``, ``VectorGymEnv``, ``FinishedEpisodes``,
@@ -79,8 +79,9 @@ def plain_loop(total_frames: int, num_envs: int = 8, frames_per_batch: int = 400
     return {"fps": frames / wall, "collect_fps": frames / collect_s, "update_ms": 1e3 * update_s / (frames / frames_per_batch)}
 
 
-def ours(total_frames: int, seed: int = 0) -> dict:
+def ours(total_frames: int, num_envs: int = 8, seed: int = 0) -> dict:
     cfg = load_config(CONFIG, [f"collector.total_frames={total_frames}", f"seed={seed}", "logger.backend=none",
+                               f"env.num_envs={num_envs}",
                                "logger.progress=false", "eval.interval=0", "logger.checkpoint_interval=0",
                                "eval.episodes=1"])
     summary = Trainer(cfg, run_dir=tempfile.mkdtemp()).train()
@@ -94,24 +95,24 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=200_000)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--envs", type=int, nargs="+", default=[8, 32], help="env counts (8 is the config's)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    results = {"pg_torchrl Trainer": [], "plain gymnasium + torch": []}
+    results: dict[tuple[str, int], list[dict]] = {}
     for r in range(args.rounds):
-        results["pg_torchrl Trainer"].append(ours(args.frames, seed=r))
-        results["plain gymnasium + torch"].append(plain_loop(args.frames, seed=r))
-    print(f"# REINFORCE on CartPole-v1, 8 envs, {args.frames} frames, median of {args.rounds} rounds, 1 thread")
+        for n in args.envs:
+            results.setdefault(("pg_torchrl Trainer", n), []).append(ours(args.frames, n, seed=r))
+            results.setdefault(("plain gymnasium + torch", n), []).append(plain_loop(args.frames, n, seed=r))
+    print(f"# REINFORCE on CartPole-v1, {args.frames} frames per run, 4000-frame batches, median of "
+          f"{args.rounds} rounds, 1 torch thread")
     print()
-    print("| implementation | training frames/s | collection frames/s | update ms / 4000-frame batch |")
-    print("|---|---:|---:|---:|")
-    med = {}
-    for name, rs in results.items():
-        med[name] = {k: statistics.median(x[k] for x in rs) for k in rs[0]}
-        m = med[name]
-        print(f"| {name} | {m['fps']:.0f} | {m['collect_fps']:.0f} | {m['update_ms']:.1f} |")
-    ratio = med["pg_torchrl Trainer"]["fps"] / med["plain gymnasium + torch"]["fps"]
-    print()
-    print(f"pg_torchrl / plain loop, training frames/s: {ratio:.2f}")
+    print("| implementation | envs | training frames/s | collection frames/s | update ms / batch | ours / plain |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for (name, n), rs in results.items():
+        m = {k: statistics.median(x[k] for x in rs) for k in rs[0]}
+        plain = statistics.median(x["fps"] for x in results[("plain gymnasium + torch", n)])
+        ratio = f"{m['fps'] / plain:.2f}" if name.startswith("pg_torchrl") else ""
+        print(f"| {name} | {n} | {m['fps']:.0f} | {m['collect_fps']:.0f} | {m['update_ms']:.1f} | {ratio} |")
 
 
 if __name__ == "__main__":
