@@ -253,7 +253,13 @@ class Trainer:
         if backend == "tensorboard":
             from torchrl.record.loggers import TensorboardLogger
 
-            return TensorboardLogger(exp_name="logs", log_dir=str(self.run_dir))
+            try:
+                return TensorboardLogger(exp_name="logs", log_dir=str(self.run_dir))
+            except ImportError:
+                raise ImportError(
+                    "logger.backend=tensorboard needs the tensorboard package: "
+                    "pip install -c constraints.txt -e '.[tensorboard]' (or use logger.backend=csv)"
+                ) from None
         return None
 
     def _log(self, scalars: dict[str, float]) -> None:

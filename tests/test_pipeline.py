@@ -206,3 +206,13 @@ def test_observation_statistics_travel_with_the_checkpoint(tmp_path):
     for norm in (restored.obs_norm, restored.eval_obs_norm):
         torch.testing.assert_close(norm.loc, trainer.obs_norm.loc)
         torch.testing.assert_close(norm.scale, trainer.obs_norm.scale)
+
+
+def test_missing_tensorboard_is_a_clear_error(tmp_path, capsys):
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+        pytest.skip("tensorboard is installed")
+    except ImportError:
+        pass
+    rc = cli.main(["train", str(CONFIG), "logger.backend=tensorboard", f"logger.run_dir={tmp_path}"])
+    assert rc == 2 and "pip install" in capsys.readouterr().err
