@@ -18,7 +18,7 @@ from pg_torchrl.envs import check_env_id
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict"]
 
-ALGORITHMS = ("reinforce",)
+ALGORITHMS = ("reinforce", "a2c")
 ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
 LOGGERS = ("csv", "tensorboard", "none")
 
@@ -45,6 +45,7 @@ class EstimatorConfig:
     name: str = "reward_to_go"  # reward_to_go | full_return | n_step | gae
     gamma: float = 0.99
     n: int = 5  # n_step horizon
+    windows: str = "fixed"  # n_step: fixed (every step looks n ahead) | rollout (SB3's A2C: n-step segments)
     lmbda: float = 0.95  # gae λ
     normalize_advantage: bool = False  # standardize advantages over each batch
 
@@ -53,7 +54,8 @@ class EstimatorConfig:
 class ModelConfig:
     hidden_sizes: list[int] = field(default_factory=lambda: [64, 64])
     activation: str = "tanh"  # tanh | relu | elu
-    critic: bool = False  # learn V_φ (a baseline for REINFORCE)
+    critic: bool = False  # learn V_φ (a baseline for REINFORCE; required by A2C)
+    shared: bool = False  # actor and critic share the hidden layers (needs critic)
     continuous_distribution: str = "tanh_normal"  # tanh_normal | normal (Box actions)
     init_log_std: float = 0.0
 
@@ -69,7 +71,9 @@ class LossConfig:
 class OptimConfig:
     lr: float = 1.0e-2  # Adam, actor
     critic_lr: Optional[float] = None  # Adam, critic (None: same as lr)
-    adam_eps: float = 1.0e-8
+    name: str = "adam"  # adam | rmsprop
+    eps: float = 1.0e-8  # the optimizer's ε
+    rmsprop_alpha: float = 0.99  # RMSprop smoothing constant
     max_grad_norm: Optional[float] = 1.0  # gradient clipping by global norm (None: off)
     epochs: int = 1  # passes over each batch
     num_minibatches: int = 1  # minibatches per pass (through the ReplayBuffer when > 1)
@@ -193,6 +197,14 @@ def validate(cfg: TrainConfig) -> None:
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
     _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
+    _require(cfg.estimator.windows in ("fixed", "rollout"), "estimator.windows", cfg.estimator.windows,
+             "'fixed' or 'rollout'")
+    _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
+    _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
+    _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
+             "false unless model.critic is true (there is no critic to share layers with)")
+    _require(cfg.algorithm != "a2c" or cfg.model.critic, "model.critic", cfg.model.critic,
+             "true: A2C needs a critic")
     needs_critic = cfg.estimator.name in ("n_step", "gae")
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")

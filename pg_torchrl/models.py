@@ -16,9 +16,9 @@ from torch import nn
 from tensordict.nn import InteractionType, TensorDictModule
 from torchrl.data import Bounded, Categorical as CategoricalSpec
 from torchrl.envs import EnvBase
-from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["make_actor", "make_critic", "ACTIVATIONS"]
+__all__ = ["make_actor", "make_critic", "make_actor_critic", "ACTIVATIONS"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
@@ -63,11 +63,14 @@ def make_actor(
     init_log_std: float = 0.0,
 ) -> ProbabilisticActor:
     """A policy for ``env``'s action spec (``Categorical`` or ``Bounded``), reading ``"observation"``."""
-    obs_dim = _obs_dim(env)
+    return _actor(env, _obs_dim(env), "observation", hidden_sizes, activation, continuous_distribution, init_log_std)
+
+
+def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distribution, init_log_std):
     spec = env.action_spec
     if isinstance(spec, CategoricalSpec):
-        net = _mlp(obs_dim, int(spec.n), hidden_sizes, activation)
-        module = TensorDictModule(net, in_keys=["observation"], out_keys=["logits"])
+        net = _mlp(in_features, int(spec.n), hidden_sizes, activation)
+        module = TensorDictModule(net, in_keys=[in_key], out_keys=["logits"])
         return ProbabilisticActor(
             module,
             in_keys=["logits"],
@@ -78,8 +81,8 @@ def make_actor(
         )
     if isinstance(spec, Bounded):
         action_dim = int(spec.shape[-1])
-        head = _GaussianHead(_mlp(obs_dim, action_dim, hidden_sizes, activation), action_dim, init_log_std)
-        module = TensorDictModule(head, in_keys=["observation"], out_keys=["loc", "scale"])
+        head = _GaussianHead(_mlp(in_features, action_dim, hidden_sizes, activation), action_dim, init_log_std)
+        module = TensorDictModule(head, in_keys=[in_key], out_keys=["loc", "scale"])
         low, high = spec.space.low[0], spec.space.high[0]
         if continuous_distribution == "tanh_normal":
             dist_class, dist_kwargs = TanhNormal, {"low": low, "high": high, "tanh_loc": False}
@@ -107,3 +110,33 @@ def make_actor(
 def make_critic(env: EnvBase, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh") -> ValueOperator:
     """``V_φ(s)``: an MLP from ``"observation"`` to ``"state_value"`` ``[*B, 1]``."""
     return ValueOperator(_mlp(_obs_dim(env), 1, hidden_sizes, activation), in_keys=["observation"])
+
+
+def make_actor_critic(
+    env: EnvBase,
+    *,
+    shared: bool = False,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    continuous_distribution: str = "tanh_normal",
+    init_log_std: float = 0.0,
+):
+    """``(actor, critic)``: separate MLPs, or with ``shared=True`` one trunk (the hidden layers, writing
+    ``"hidden"``) under a linear policy head and a linear value head — TorchRL's ``ActorValueOperator``.
+    Shared parameters appear in both modules' ``parameters()``."""
+    if not shared:
+        return (
+            make_actor(env, hidden_sizes=hidden_sizes, activation=activation,
+                       continuous_distribution=continuous_distribution, init_log_std=init_log_std),
+            make_critic(env, hidden_sizes=hidden_sizes, activation=activation),
+        )
+    if not hidden_sizes:
+        raise ValueError("a shared trunk needs at least one hidden layer (model.hidden_sizes)")
+    width = int(hidden_sizes[-1])
+    trunk_net = MLP(in_features=_obs_dim(env), out_features=width, num_cells=list(hidden_sizes[:-1]),
+                    activation_class=ACTIVATIONS[activation], activate_last_layer=True)
+    trunk = TensorDictModule(trunk_net, in_keys=["observation"], out_keys=["hidden"])
+    policy = _actor(env, width, "hidden", (), activation, continuous_distribution, init_log_std)
+    value = ValueOperator(nn.Linear(width, 1), in_keys=["hidden"])
+    both = ActorValueOperator(trunk, policy, value)
+    return both.get_policy_operator(), both.get_value_operator()

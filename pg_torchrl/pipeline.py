@@ -23,14 +23,16 @@ from torchrl.objectives.value import GAE, ValueEstimatorBase
 from pg_torchrl.config import TrainConfig, to_dict
 from pg_torchrl.data import FinishedEpisodes, minibatches
 from pg_torchrl.envs import fit_obs_norm, make_env
-from pg_torchrl.models import make_actor, make_critic
-from pg_torchrl.objectives import ReinforceLoss
+from pg_torchrl.models import make_actor, make_actor_critic
+from pg_torchrl.objectives import A2CLoss, ReinforceLoss
 from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
 
 __all__ = [
     "Trainer",
     "Updater",
+    "PolicyGradientUpdater",
     "ReinforceUpdater",
+    "A2CUpdater",
     "NonFiniteLossError",
     "evaluate",
     "make_estimator",
@@ -51,7 +53,8 @@ def make_estimator(cfg: TrainConfig, critic: TensorDictModuleBase | None) -> Val
     if e.name == "full_return":
         return FullReturnEstimator(gamma=e.gamma, value_network=critic, normalize_advantage=e.normalize_advantage)
     if e.name == "n_step":
-        return NStepEstimator(gamma=e.gamma, n=e.n, value_network=critic, normalize_advantage=e.normalize_advantage)
+        return NStepEstimator(gamma=e.gamma, n=e.n, windows=e.windows, value_network=critic,
+                              normalize_advantage=e.normalize_advantage)
     return GAE(gamma=e.gamma, lmbda=e.lmbda, value_network=critic, average_gae=e.normalize_advantage,
                vectorized=True)
 
@@ -97,18 +100,36 @@ class Updater:
         self.optimizer.load_state_dict(state["optimizer"])
 
 
-class ReinforceUpdater(Updater):
-    """REINFORCE: estimate returns on the batch, then ``optim.epochs × optim.num_minibatches`` gradient
-    steps on :class:`~pg_torchrl.objectives.ReinforceLoss` (1 × 1 by default: one step per batch).
+def make_optimizer(cfg: TrainConfig, actor, critic) -> tuple[torch.optim.Optimizer, list[torch.nn.Parameter]]:
+    """Adam or RMSprop with one parameter group per network: the actor at ``optim.lr``, the critic at
+    ``optim.critic_lr`` (α_actor, α_critic). Layers shared by both train at the actor's rate."""
+    actor_params = list(actor.parameters())
+    groups = [{"params": actor_params, "lr": cfg.optim.lr}]
+    if critic is not None:
+        seen = {id(p) for p in actor_params}
+        critic_only = [p for p in critic.parameters() if id(p) not in seen]
+        groups.append({"params": critic_only, "lr": cfg.optim.critic_lr or cfg.optim.lr})
+    params = [p for g in groups for p in g["params"]]
+    if cfg.optim.name == "rmsprop":
+        return torch.optim.RMSprop(groups, alpha=cfg.optim.rmsprop_alpha, eps=cfg.optim.eps), params
+    return torch.optim.Adam(groups, eps=cfg.optim.eps), params
+
+
+class PolicyGradientUpdater(Updater):
+    """Score-function methods (REINFORCE, A2C): estimate advantages on the batch once, then
+    ``optim.epochs × optim.num_minibatches`` gradient steps on the loss (1 × 1 by default: one step per
+    batch; more go through a ``ReplayBuffer``).
 
     Without a critic only finished episodes are trained on (:class:`~pg_torchrl.data.FinishedEpisodes`
     carries the unfinished ones over); with a critic the estimator bootstraps at cuts and every
     transition is used.
     """
 
+    loss_class: type[LossModule]
+
     def __init__(self, cfg: TrainConfig, actor, critic, estimator: ValueEstimatorBase):
         self.cfg = cfg
-        self.loss = ReinforceLoss(
+        self.loss = self.loss_class(
             actor,
             critic,
             entropy_coeff=cfg.loss.entropy_coeff,
@@ -117,11 +138,7 @@ class ReinforceUpdater(Updater):
         )
         self.loss.make_value_estimator(estimator)
         self.estimator = estimator
-        groups = [{"params": list(actor.parameters()), "lr": cfg.optim.lr}]
-        if critic is not None:
-            groups.append({"params": list(critic.parameters()), "lr": cfg.optim.critic_lr or cfg.optim.lr})
-        self.params = [p for g in groups for p in g["params"]]
-        self.optimizer = torch.optim.Adam(groups, eps=cfg.optim.adam_eps)
+        self.optimizer, self.params = make_optimizer(cfg, actor, critic)
         self.episodes = FinishedEpisodes() if critic is None else None
 
     def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
@@ -151,7 +168,19 @@ class ReinforceUpdater(Updater):
             self.episodes.load_state_dict(state["episodes"])
 
 
-UPDATERS = {"reinforce": ReinforceUpdater}
+class ReinforceUpdater(PolicyGradientUpdater):
+    """REINFORCE (:class:`~pg_torchrl.objectives.ReinforceLoss`), with or without a baseline."""
+
+    loss_class = ReinforceLoss
+
+
+class A2CUpdater(PolicyGradientUpdater):
+    """A2C (:class:`~pg_torchrl.objectives.A2CLoss`): always with a critic, n-step advantages."""
+
+    loss_class = A2CLoss
+
+
+UPDATERS = {"reinforce": ReinforceUpdater, "a2c": A2CUpdater}
 
 
 @torch.no_grad()
@@ -234,9 +263,12 @@ class Trainer:
             cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000, obs_norm=self.eval_obs_norm, device=cfg.device
         )
         m = cfg.model
-        self.actor = make_actor(self.env, hidden_sizes=m.hidden_sizes, activation=m.activation,
-                                continuous_distribution=m.continuous_distribution, init_log_std=m.init_log_std)
-        self.critic = make_critic(self.env, hidden_sizes=m.hidden_sizes, activation=m.activation) if m.critic else None
+        net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,
+               "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std}
+        if m.critic:
+            self.actor, self.critic = make_actor_critic(self.env, shared=m.shared, **net)
+        else:
+            self.actor, self.critic = make_actor(self.env, **net), None
         self.estimator = make_estimator(cfg, self.critic)
         self.updater = UPDATERS[cfg.algorithm](cfg, self.actor, self.critic, self.estimator)
         self.logger = self._make_logger(name)

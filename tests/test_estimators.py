@@ -154,3 +154,16 @@ def test_plugs_into_torchrl_losses(loss_cls, make, est_cls):
     td2 = make_batch()
     loss.value_estimator(td2)
     torch.testing.assert_close(td2["advantage"], expected)
+
+
+def test_n_step_rollout_windows_option():
+    td = make_batch(T=8)
+    v = critic()
+    out = NStepEstimator(gamma=0.9, n=4, windows="rollout", value_network=v)(td)
+    with torch.no_grad():
+        next_value = v(td["next"].select("observation"))["state_value"]
+    ret = n_step_return(td["next", "reward"], next_value, td["next", "done"], td["next", "terminated"], 0.9, 4,
+                        windows="rollout")
+    torch.testing.assert_close(out["value_target"], ret)
+    with pytest.raises(ValueError, match="windows"):
+        NStepEstimator(gamma=0.9, n=4, windows="sliding")

@@ -38,7 +38,7 @@ def ref_full_return(reward, done, gamma):
     return out.reshape(reward.shape)
 
 
-def ref_n_step(reward, value, done, terminated, gamma, n):
+def ref_n_step(reward, value, done, terminated, gamma, n, windows="fixed"):
     shape = reward.shape
     r, v = reward.double().reshape(-1, shape[-2]), value.double().reshape(-1, shape[-2])
     d, te = done.reshape(-1, shape[-2]), terminated.reshape(-1, shape[-2])
@@ -47,10 +47,11 @@ def ref_n_step(reward, value, done, terminated, gamma, n):
     for b in range(r.shape[0]):
         for t in range(T):
             g = 0.0
-            for k in range(n):
+            horizon = n if windows == "fixed" else n - t % n  # rollout: to the end of t's segment
+            for k in range(horizon):
                 e = t + k
                 g += gamma**k * r[b, e].item()
-                if d[b, e] or k == n - 1 or e == T - 1:
+                if d[b, e] or k == horizon - 1 or e == T - 1:
                     if not te[b, e]:
                         g += gamma ** (k + 1) * v[b, e].item()
                     break
@@ -100,6 +101,42 @@ def test_n_step_matches_loop(data, n):
         ref_n_step(reward, value, done, terminated, gamma, n),
         atol=1e-5, rtol=1e-5,
     )
+
+
+@settings(max_examples=150, deadline=None)
+@given(batches(), st.integers(1, 15))
+def test_rollout_windows_match_loop(data, n):
+    reward, value, done, terminated, gamma = data
+    torch.testing.assert_close(
+        n_step_return(reward, value, done, terminated, gamma, n, windows="rollout").double(),
+        ref_n_step(reward, value, done, terminated, gamma, n, windows="rollout"),
+        atol=1e-5, rtol=1e-5,
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches(min_batch_dims=1, max_batch_dims=1, min_T=2), st.integers(2, 6))  # TorchRL's kernels fail on T = 1
+def test_rollout_windows_are_td1_per_segment(data, n):
+    """SB3's A2C return: TD(1) (GAE with λ = 1) over each n-step rollout segment."""
+    reward, value, done, terminated, gamma = data
+    assume(gamma > 0)
+    B, T = reward.shape[:2]
+    T = T - T % n
+    assume(T >= n)
+    seg = lambda x: x[:, :T].reshape(B * T // n, n, 1)  # noqa: E731
+    theirs = vec_td1_return_estimate(gamma, seg(value), seg(reward), done=seg(done), terminated=seg(terminated))
+    ours = n_step_return(reward[:, :T], value[:, :T], done[:, :T], terminated[:, :T], gamma, n, windows="rollout")
+    torch.testing.assert_close(ours, theirs.reshape(B, T, 1), atol=1e-4, rtol=1e-4)
+
+
+def test_rollout_and_fixed_differ_by_hand():
+    # 4 steps, no episode end, γ = 0.5, V(s') = 10; n = 2
+    reward, value = torch.ones(1, 4, 1), torch.full((1, 4, 1), 10.0)
+    never = torch.zeros(1, 4, 1, dtype=torch.bool)
+    fixed = n_step_return(reward, value, never, never, 0.5, 2).flatten().tolist()
+    rollout = n_step_return(reward, value, never, never, 0.5, 2, windows="rollout").flatten().tolist()
+    assert fixed == [1 + 0.5 + 0.25 * 10, 1 + 0.5 + 0.25 * 10, 1 + 0.5 + 0.25 * 10, 1 + 0.5 * 10]
+    assert rollout == [1 + 0.5 + 0.25 * 10, 1 + 0.5 * 10, 1 + 0.5 + 0.25 * 10, 1 + 0.5 * 10]
 
 
 def test_hand_computed_values():
@@ -189,6 +226,8 @@ def test_errors_name_the_bad_input():
         reward_to_go(r, torch.zeros_like(r, dtype=torch.bool), 1.5)
     with pytest.raises(ValueError, match="n must be"):
         n_step_return(r, r, r.bool(), r.bool(), 0.9, 0)
+    with pytest.raises(ValueError, match="windows"):
+        n_step_return(r, r, r.bool(), r.bool(), 0.9, 2, windows="sliding")
     with pytest.raises(ValueError, match="at least 2 dims"):
         reward_to_go(torch.zeros(5), torch.zeros(5, dtype=torch.bool), 0.9)
 

@@ -1,5 +1,6 @@
 """Policy-gradient losses as TorchRL ``LossModule`` subclasses."""
+from pg_torchrl.objectives.a2c import A2CLoss
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.reinforce import ReinforceLoss
 
-__all__ = ["PolicyGradientLoss", "ReinforceLoss"]
+__all__ = ["PolicyGradientLoss", "ReinforceLoss", "A2CLoss"]

@@ -202,6 +202,14 @@ class PolicyGradientLoss(LossModule):
         if self.entropy_coeff > 0:
             out.set("loss_entropy", -self.entropy_coeff * entropy.mean())
 
-    @staticmethod
-    def _new_output() -> TensorDictBase:
-        return TensorDict({}, batch_size=[])
+    def _score_function_terms(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The vanilla policy-gradient terms: ``loss_objective = −mean(log π_θ(a|s)·Â)`` with ``Â``
+        constant, plus the critic and entropy terms. Works on a shallow copy: the input is not modified."""
+        tensordict = tensordict.copy()
+        advantage = self._advantage(tensordict)
+        dist = self._dist(tensordict)
+        log_prob = self._log_prob(tensordict, dist)
+        out = TensorDict({"loss_objective": -(log_prob * advantage).mean()}, batch_size=[])
+        self._critic_terms(tensordict, out)
+        self._entropy_terms(dist, tensordict, out)
+        return out

@@ -56,12 +56,5 @@ class ReinforceLoss(PolicyGradientLoss):
     """
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict = tensordict.copy()
-        advantage = self._advantage(tensordict)
-        dist = self._dist(tensordict)
-        log_prob = self._log_prob(tensordict, dist)
-        out = self._new_output()
-        out.set("loss_objective", -(log_prob * advantage).mean())  # eq. (3)
-        self._critic_terms(tensordict, out)  # eq. (4)
-        self._entropy_terms(dist, tensordict, out)  # eq. (5)
-        return out
+        # eq. (3), (4) with a critic, (5) with entropy_coeff > 0
+        return self._score_function_terms(tensordict)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["reward_to_go", "full_return", "n_step_return"]
+__all__ = ["reward_to_go", "full_return", "n_step_return", "WINDOWS"]
 
 
 def _check(name: str, x: Tensor, like: Tensor) -> None:
@@ -130,6 +130,9 @@ def full_return(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_dim
     return _from_episode_start(reward_to_go(reward, done, gamma, time_dim=time_dim), done, time_dim=time_dim)
 
 
+WINDOWS = ("fixed", "rollout")
+
+
 def n_step_return(
     reward: Tensor,
     next_state_value: Tensor,
@@ -139,16 +142,25 @@ def n_step_return(
     n: int,
     *,
     time_dim: int = -2,
+    windows: str = "fixed",
 ) -> Tensor:
-    """n-step bootstrapped return with fixed-horizon windows.
+    """n-step bootstrapped return.
 
     ``Rₜ⁽ⁿ⁾ = Σ_{k=0}^{m−1} γᵏ r_{t+k} + γᵐ (1 − terminated_e) V(s'_e)``, ``e = t + m − 1``,
 
-    where the window of ``m ≤ n`` steps stops early at the step ``e`` where the episode ends
-    (``done``) or at the last step of the batch. ``V(s'_e)`` is ``next_state_value`` at ``e``, the value of
-    the observation that followed step ``e``: the bootstrap is dropped when the window ends on a
-    termination and kept on truncation, at the batch end, and after ``n`` steps (where ``s'_e = s_{t+n}``).
-    ``n = 1`` is TD(0), ``n ≥ T`` is TD(1) (the Monte Carlo return bootstrapped only at cuts).
+    where the window of ``m ≤ n`` steps ends at step ``e``. ``V(s'_e)`` is ``next_state_value`` at ``e``,
+    the value of the observation that followed step ``e``: the bootstrap is dropped when the window ends
+    on a termination and kept on truncation, at the batch end, and where the horizon ends it.
+
+    ``windows`` says where the horizon ends a window:
+
+    - ``"fixed"`` (default): every step looks ``n`` steps ahead, ``e = min(t + n − 1, episode end,
+      T − 1)``, so ``s'_e = s_{t+n}`` inside an episode. ``n = 1`` is TD(0), ``n ≥ T`` is TD(1).
+    - ``"rollout"``: the batch is cut into consecutive segments of ``n`` steps (``[0, n)``, ``[n, 2n)``,
+      ...) and each step's window runs to the end of its segment (or episode), as in A3C and
+      Stable-Baselines3's A2C (GAE with λ = 1 over an ``n_steps`` rollout). The first step of a segment
+      gets an n-step return, the last one a 1-step return: horizons vary from ``n`` down to 1, so the
+      bias–variance trade-off differs from step to step, where ``"fixed"`` gives every step the same one.
 
     Args:
         reward: ``[*B, T, 1]`` rewards.
@@ -158,6 +170,7 @@ def n_step_return(
         gamma: discount in ``[0, 1]``.
         n: horizon ``≥ 1``.
         time_dim: the time dimension.
+        windows: ``"fixed"`` or ``"rollout"``.
     """
     _check_inputs(
         reward, time_dim, next_state_value=next_state_value, done=done, terminated=terminated
@@ -165,6 +178,8 @@ def n_step_return(
     _check_gamma(gamma)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if windows not in WINDOWS:
+        raise ValueError(f"windows must be one of {WINDOWS}, got {windows!r}")
     if n == 1:  # TD(0): rₜ + γ (1 − terminatedₜ) V(s'ₜ), no window to sum
         return reward + next_state_value.masked_fill(terminated.bool(), 0.0).mul_(gamma)
     r = _to_last(reward, time_dim).to(_work_dtype(reward))
@@ -174,14 +189,16 @@ def n_step_return(
     T = r.shape[-1]
     n = min(n, T)
     gamma_t = torch.as_tensor(gamma, dtype=r.dtype, device=r.device)
-
-    rewards = _window_sum(r, gamma_t * (~d).to(r.dtype), n)
-
-    # e = min(t + n − 1, first step ≥ t that is done, T − 1): the last step of each window.
     idx = torch.arange(T, device=r.device).expand(r.shape)
+
+    # a window never crosses a cut: the end of an episode, or (rollout) the end of a segment
+    cut = d | ((idx + 1) % n == 0) if windows == "rollout" else d
+    rewards = _window_sum(r, gamma_t * (~cut).to(r.dtype), n)
+
+    # e = min(t + n − 1, first cut ≥ t, T − 1): the last step of each window.
     last = torch.full_like(idx, T - 1)
-    next_end = torch.where(d, idx, last).flip(-1).cummin(dim=-1).values.flip(-1)
-    end = torch.minimum(next_end, (idx + n - 1).clamp(max=T - 1))
+    next_cut = torch.where(cut, idx, last).flip(-1).cummin(dim=-1).values.flip(-1)
+    end = torch.minimum(next_cut, (idx + n - 1).clamp(max=T - 1))
     m = (end - idx + 1).to(r.dtype)
     bootstrap = torch.where(term, torch.zeros_like(v), v).gather(-1, end)
     return _to_last(rewards + gamma_t**m * bootstrap, time_dim).to(reward.dtype)
