@@ -6,6 +6,7 @@ import pytest
 from pg_torchrl.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
 
 CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.yaml"))
+BASE = Path(__file__).parent.parent / "configs" / "reinforce_cartpole.yaml"
 
 
 def test_there_are_configs():
@@ -20,7 +21,7 @@ def test_every_config_loads(path):
 
 
 def test_overrides_apply():
-    cfg = load_config(CONFIGS[0], ["seed=3", "loss.entropy_coeff=0.01", "optim.lr=3e-4"])
+    cfg = load_config(BASE, ["seed=3", "loss.entropy_coeff=0.01", "optim.lr=3e-4"])
     assert (cfg.seed, cfg.loss.entropy_coeff, cfg.optim.lr) == (3, 0.01, 3e-4)
 
 
@@ -47,7 +48,7 @@ def test_overrides_apply():
 )
 def test_errors_name_the_key(override, match):
     with pytest.raises(ConfigError, match=match):
-        load_config(CONFIGS[0], [override])
+        load_config(BASE, [override])
 
 
 def test_unknown_key_in_file(tmp_path):
@@ -84,4 +85,4 @@ def test_unservable_action_space():
 
     gym.register("PgTorchrlTestMultiDiscrete-v0", entry_point=_MultiDiscreteEnv)
     with pytest.raises(ConfigError, match="action space MultiDiscrete"):
-        load_config(CONFIGS[0], ["env.id=PgTorchrlTestMultiDiscrete-v0"])
+        load_config(BASE, ["env.id=PgTorchrlTestMultiDiscrete-v0"])
