@@ -14,7 +14,7 @@ import gymnasium as gym
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pg_torchrl.envs import check_env_id
+from pg_torchrl.envs import BACKENDS, check_env_id
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict"]
 
@@ -30,7 +30,8 @@ class ConfigError(ValueError):
 @dataclass
 class EnvConfig:
     id: str = "CartPole-v1"  # gymnasium id
-    num_envs: int = 8  # envs stepped together by the collector (one vectorized env, one process)
+    num_envs: int = 8  # envs stepped together by the collector
+    backend: str = "vector"  # vector (one process, fastest here) | serial | parallel | gym (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
 
 
@@ -199,6 +200,7 @@ def validate(cfg: TrainConfig) -> None:
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
     _require(cfg.estimator.windows in ("fixed", "rollout"), "estimator.windows", cfg.estimator.windows,
              "'fixed' or 'rollout'")
+    _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,

@@ -12,6 +12,7 @@ a quarter of the step (measured: 8.8k → 11.4k frames/s on CartPole ×8 with th
 """
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
@@ -21,9 +22,9 @@ from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 from gymnasium.vector import AutoresetMode
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase, ObservationNorm, TransformedEnv
+from torchrl.envs import Compose, EnvBase, ObservationNorm, TransformedEnv
 
-__all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id"]
+__all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id", "fit_obs_norm", "BACKENDS"]
 
 
 class _MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
@@ -184,20 +185,52 @@ class VectorGymEnv(EnvBase):
             self.vec_env.action_space.seed(seed)
 
 
+BACKENDS = ("vector", "serial", "parallel", "gym")
+
+
 def make_env(
     env_id: str,
     num_envs: int = 8,
     *,
     seed: int | None = None,
     obs_norm: ObservationNorm | None = None,
+    backend: str = "vector",
     device: str | torch.device = "cpu",
 ) -> EnvBase:
-    """A :class:`VectorGymEnv` of ``num_envs`` copies of ``env_id``, wrapped in a ``TransformedEnv`` with
-    ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and
-    evaluation envs). ``"episode_reward"`` is always the true, untransformed return."""
-    env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
+    """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with ``obs_norm``
+    when given (share one ``ObservationNorm``'s statistics between training and evaluation envs).
+    ``"episode_reward"`` is always the true, untransformed return.
+
+    ``backend`` (how the envs are batched; measured in ``benchmarks/a2c_fps.py``):
+
+    - ``"vector"`` (default, the fastest here): :class:`VectorGymEnv`, gymnasium's vector env in this
+      process — numpy-vectorized for CartPole.
+    - ``"serial"``: TorchRL's ``SerialEnv`` of ``GymEnv``s, stepped one after another in this process.
+    - ``"parallel"``: TorchRL's ``ParallelEnv``, one subprocess per env.
+    - ``"gym"``: TorchRL's ``GymEnv(env_id, num_envs=...)``, gymnasium's async vector env in subprocesses.
+
+    The last three get ``StepCounter`` and ``RewardSum`` to provide ``"step_count"`` and
+    ``"episode_reward"`` as :class:`VectorGymEnv` does.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_env_id(env_id)
+    if backend == "vector":
+        env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
+        transforms = []
+    else:
+        from torchrl.envs import GymEnv, ParallelEnv, RewardSum, SerialEnv, StepCounter
+
+        if backend == "gym":
+            env = GymEnv(env_id, num_envs=num_envs, device=device, categorical_action_encoding=True)
+        else:
+            batched = SerialEnv if backend == "serial" else ParallelEnv
+            env = batched(num_envs, functools.partial(GymEnv, env_id, device=device, categorical_action_encoding=True))
+        transforms = [StepCounter(), RewardSum()]
     if obs_norm is not None:
-        env = TransformedEnv(env, obs_norm)
+        transforms.append(obs_norm)
+    if transforms:
+        env = TransformedEnv(env, Compose(*transforms))
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -257,7 +257,8 @@ class Trainer:
         self.run_dir = Path(run_dir) if run_dir is not None else Path(cfg.logger.run_dir) / name
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
-        self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm, device=cfg.device)
+        self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
+                            backend=cfg.env.backend, device=cfg.device)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
         self.eval_env = make_env(
             cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000, obs_norm=self.eval_obs_norm, device=cfg.device
