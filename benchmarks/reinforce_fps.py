@@ -8,7 +8,8 @@ policy, batches of 4000 frames, reward-to-go with γ = 0.99 and standardized adv
 batch with gradient clipping, 1 torch thread. pg_torchrl runs ``Trainer`` from
 ``configs/reinforce_cartpole.yaml`` (TorchRL ``Collector``, ``VectorGymEnv``, ``FinishedEpisodes``,
 ``RewardToGoEstimator``, ``ReinforceLoss``; logging and evaluation off). The plain loop is the minimum:
-numpy env steps, a torch forward per step, returns by a backward loop, one loss. Rounds alternate the two
+numpy env steps, a torch forward per step, returns by a backward loop, one loss — and it trains on the
+cut pieces of episodes at the batch ends instead of carrying them over, so it does slightly less work. Rounds alternate the two
 so that machine noise hits both; the table reports the median over rounds.
 """
 from __future__ import annotations

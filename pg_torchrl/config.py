@@ -200,6 +200,10 @@ def validate(cfg: TrainConfig) -> None:
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
     _require(cfg.estimator.windows in ("fixed", "rollout"), "estimator.windows", cfg.estimator.windows,
              "'fixed' or 'rollout'")
+    _require(cfg.seed >= 0, "seed", cfg.seed, "an integer >= 0")
+    _require(cfg.loss.entropy_coeff >= 0, "loss.entropy_coeff", cfg.loss.entropy_coeff, "a value >= 0")
+    _require(cfg.loss.critic_coeff >= 0, "loss.critic_coeff", cfg.loss.critic_coeff, "a value >= 0")
+    _check_device(cfg.device)
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
@@ -211,6 +215,17 @@ def validate(cfg: TrainConfig) -> None:
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
     _check_env(cfg.env.id)
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ConfigError(f"device={device!r}: not a torch device (expected e.g. 'cpu' or 'cuda:0')") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={device!r}: CUDA is not available on this machine")
 
 
 def _check_env(env_id: str) -> None:

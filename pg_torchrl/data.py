@@ -26,16 +26,40 @@ class FinishedEpisodes:
     0, ``mask`` False) so they never join a real one; a return estimator can run on the result as on any
     batch, and ``out[out["mask"]]`` are the transitions to train on.
 
-    Note: carried steps were sampled by the policy of an earlier iteration, so a carried episode is
-    slightly off-policy for the update that uses it (one collector batch of lag at most, per episode).
+    Carried steps were sampled by the policies of earlier iterations: an episode of ``L`` steps spans
+    up to ``⌈L / T⌉ + 1`` batches, so its first steps may be that many policy updates old (CartPole's 500
+    steps in batches of ``T = 500``: one or two; with ``T = 125``: up to five).
+
+    The carry is only valid while the env keeps running: call :meth:`reset` when it restarts (a new
+    collector, a resumed run). If the batch has ``"step_count"`` (as :class:`~pg_torchrl.envs.VectorGymEnv`
+    writes), a batch that does not continue the carried episodes is refused.
     """
 
     def __init__(self, *, done_key=("next", "done"), terminated_key=("next", "terminated"),
-                 reward_key=("next", "reward"), mask_key="mask"):
+                 reward_key=("next", "reward"), mask_key="mask", step_count_key="step_count"):
         self.done_key, self.terminated_key, self.reward_key = done_key, terminated_key, reward_key
-        self.mask_key = mask_key
+        self.mask_key, self.step_count_key = mask_key, step_count_key
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the carried steps (their episodes can no longer finish)."""
         self._carry: TensorDictBase | None = None
         self._carry_valid: torch.Tensor | None = None
+
+    def _check_continuity(self, batch: TensorDictBase) -> None:
+        first = batch.get(self.step_count_key, None)
+        last = self._carry.get(("next", self.step_count_key), None)
+        if first is None or last is None:
+            return
+        carried = self._carry_valid[:, -1]
+        broken = carried & (first[:, 0].reshape(-1) != last[:, -1].reshape(-1))
+        if broken.any():
+            env = int(broken.nonzero()[0])
+            raise ValueError(
+                f"env {env}: the batch does not continue the carried episode ({self.step_count_key} "
+                f"{int(first[env, 0])} after {int(last[env, -1])}); call FinishedEpisodes.reset() when "
+                "the env restarts"
+            )
 
     @property
     def carried_steps(self) -> int:
@@ -51,6 +75,7 @@ class FinishedEpisodes:
                 raise ValueError(
                     f"batch has {batch.shape[0]} envs but the carried episodes come from {self._carry.shape[0]}"
                 )
+            self._check_continuity(batch)
             batch = torch.cat([self._carry, batch.exclude(self.mask_key)], dim=1)
             valid = torch.cat([self._carry_valid, valid], dim=1)
         done = batch.get(self.done_key).reshape(batch.shape)
@@ -74,27 +99,21 @@ class FinishedEpisodes:
         self._carry, self._carry_valid = (carry, carry_valid) if carry.shape[1] else (None, None)
         return batch
 
-    def state_dict(self) -> dict:
-        return {"carry": self._carry, "carry_valid": self._carry_valid}
 
-    def load_state_dict(self, state: dict) -> None:
-        self._carry, self._carry_valid = state["carry"], state["carry_valid"]
-
-
-def minibatches(
-    batch: TensorDictBase, *, epochs: int, num_minibatches: int, generator: torch.Generator | None = None
-) -> Iterator[TensorDictBase]:
+def minibatches(batch: TensorDictBase, *, epochs: int, num_minibatches: int) -> Iterator[TensorDictBase]:
     """``epochs × num_minibatches`` minibatches of a flat batch, each epoch a pass without replacement
     through a ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)``. One epoch and one
-    minibatch yields the batch itself."""
+    minibatch yields the batch itself. A batch of fewer transitions than ``num_minibatches`` (possible when
+    only finished episodes are kept) is split into single transitions."""
     batch = batch.reshape(-1)
+    n = batch.batch_size.numel()
+    if n == 0:
+        raise ValueError("minibatches of an empty batch")
+    num_minibatches = min(num_minibatches, n)
     if epochs == 1 and num_minibatches == 1:
         yield batch
         return
-    n = batch.batch_size.numel()
     size = n // num_minibatches
-    if size < 1:
-        raise ValueError(f"cannot split {n} transitions into {num_minibatches} minibatches")
     rb = ReplayBuffer(
         storage=LazyTensorStorage(n, device=batch.device or "cpu"),
         sampler=SamplerWithoutReplacement(drop_last=True),

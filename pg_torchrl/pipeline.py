@@ -63,23 +63,28 @@ def gradient_step(
     losses: TensorDictBase, optimizer: torch.optim.Optimizer, params: list[torch.nn.Parameter],
     max_grad_norm: float | None, iteration: int,
 ) -> float:
-    """Sum the ``loss_*`` terms, check each is finite (else raise naming it), backprop, clip, step.
-
-    Returns the gradient norm before clipping."""
+    """Sum the ``loss_*`` terms, check each is finite, backprop, check the gradient norm is finite, clip,
+    step. A non-finite term or gradient raises :class:`NonFiniteLossError` naming it and the iteration,
+    before anything is stepped. Returns the gradient norm before clipping."""
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     for name, value in terms.items():
         if not torch.isfinite(value).all():
             raise NonFiniteLossError(
-                f"{name} is {value.item()} at iteration {iteration}; stopping before the optimizer step "
-                "(the last checkpoint written is intact)"
+                f"{name} is {value.item()} at iteration {iteration}; stopped before the optimizer step, "
+                "nothing of this iteration was saved"
             )
     total = sum(terms.values())
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     if max_grad_norm is not None:
-        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)  # the norm before clipping
     else:
         norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
+    if not torch.isfinite(norm):
+        raise NonFiniteLossError(
+            f"the gradient norm of {' + '.join(terms)} is {norm.item()} at iteration {iteration}; stopped "
+            "before the optimizer step, nothing of this iteration was saved"
+        )
     optimizer.step()
     return float(norm)
 
@@ -92,6 +97,9 @@ class Updater:
 
     def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
         raise NotImplementedError
+
+    def start(self) -> None:
+        """Called when a new collector starts (the envs were reset)."""
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict()}
@@ -156,16 +164,10 @@ class PolicyGradientUpdater(Updater):
         logs.update({f"train/{k}": float(v.detach()) for k, v in out.items()})
         return logs
 
-    def state_dict(self) -> dict:
-        state = super().state_dict()
+    def start(self) -> None:
+        # a new collector resets the envs: carried pieces of episodes can never finish
         if self.episodes is not None:
-            state["episodes"] = self.episodes.state_dict()
-        return state
-
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        if self.episodes is not None and "episodes" in state:
-            self.episodes.load_state_dict(state["episodes"])
+            self.episodes.reset()
 
 
 class ReinforceUpdater(PolicyGradientUpdater):
@@ -188,8 +190,8 @@ def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, max_step
     """The true return of the first episode of each of ``env``'s sub-envs under the deterministic policy
     (mode / mean action). Returns one return per sub-env."""
     n = env.batch_size[0]
-    returns = torch.zeros(n)
-    finished = torch.zeros(n, dtype=torch.bool)
+    returns = torch.zeros(n, device=env.device)
+    finished = torch.zeros(n, dtype=torch.bool, device=env.device)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         for _ in range(max_steps):
@@ -201,7 +203,7 @@ def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, max_step
             if finished.all():
                 break
             td = next_td
-    return returns.numpy()
+    return returns.cpu().numpy()
 
 
 def save_checkpoint(path: str | Path, state: dict) -> None:
@@ -268,8 +270,10 @@ class Trainer:
                "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std}
         if m.critic:
             self.actor, self.critic = make_actor_critic(self.env, shared=m.shared, **net)
+            self.critic.to(cfg.device)
         else:
             self.actor, self.critic = make_actor(self.env, **net), None
+        self.actor.to(cfg.device)
         self.estimator = make_estimator(cfg, self.critic)
         self.updater = UPDATERS[cfg.algorithm](cfg, self.actor, self.critic, self.estimator)
         self.logger = self._make_logger(name)
@@ -348,6 +352,7 @@ class Trainer:
         cfg = self.cfg
         (self.run_dir / "config.yaml").write_text(_yaml(to_dict(cfg)))
         remaining = cfg.collector.total_frames - self.frames  # < total when resuming
+        self.updater.start()
         collector = Collector(
             self.env,
             self.actor,
@@ -365,8 +370,8 @@ class Trainer:
             for batch in collector if remaining > 0 else ():  # [B, T]
                 n = batch.numel()
                 done = batch.get(("next", "done")).squeeze(-1)
-                if done.any():
-                    last_return = float(batch.get(("next", "episode_reward"))[done].mean())
+                batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
+                last_return = batch_return if done.any() else last_return
                 t_update, consistent = time.perf_counter(), False
                 logs = self.updater(batch, self.iteration + 1)
                 collector.update_policy_weights_()
@@ -374,8 +379,8 @@ class Trainer:
                 update_seconds += time.perf_counter() - t_update
                 fps = (self.frames - start_frames) / (time.perf_counter() - start)
                 self.history.frames.append(self.frames)
-                self.history.train_return.append(last_return)
-                logs.update({"train/episode_return": last_return, "train/fps": fps})
+                self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
+                logs.update({"train/episode_return": batch_return, "train/fps": fps})
                 self._log({k: v for k, v in logs.items() if math.isfinite(v)})
                 if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
                     self.evaluate()

@@ -44,6 +44,14 @@ def test_overrides_apply():
         ("optim.lr=-1.0", "optim.lr"),
         ("logger.backend=wandb2", "logger.backend"),
         ("noequals", "key=value"),
+        ("seed=-1", "seed"),
+        ("loss.entropy_coeff=-0.1", "loss.entropy_coeff"),
+        ("device=banana", "device"),
+        ("optim.eps=0.0", "optim.eps"),
+        ("env.backend=ray", "env.backend"),
+        ("estimator.windows=sliding", "estimator.windows"),
+        ("model.shared=true", "model.shared"),
+        ("algorithm=a2c", "model.critic"),
     ],
 )
 def test_errors_name_the_key(override, match):

@@ -9,7 +9,6 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from pg_torchrl.data import FinishedEpisodes, minibatches
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.value import RewardToGoEstimator
-from pg_torchrl.value.functional import reward_to_go
 
 
 def stream(episode_lengths, obs_dim=3, seed=0):
@@ -134,8 +133,6 @@ def test_minibatches_cover_the_batch_without_replacement():
         assert sorted(torch.cat(epoch).tolist()) == list(range(12))
     (only,) = list(minibatches(td, epochs=1, num_minibatches=1))
     assert torch.equal(only["i"], td["i"])
-    reference = reward_to_go(torch.ones(1, 3, 1), torch.zeros(1, 3, 1, dtype=torch.bool), 1.0)
-    assert reference.flatten().tolist() == [3.0, 2.0, 1.0]
 
 
 class CountdownEnv:

@@ -149,21 +149,30 @@ def test_plugs_into_torchrl_losses(loss_cls, make, est_cls):
     total.backward()
     assert all(p.grad is not None for p in a.parameters())
     assert all(p.grad is not None for p in v.parameters())
-    # the advantage the loss used is ours: recompute it and compare with a direct call
-    expected = est_cls(value_network=v, **kwargs)(make_batch())["advantage"]
+    # the loss consumed our estimator's advantage: precomputing it gives the same objective
     td2 = make_batch()
-    loss.value_estimator(td2)
-    torch.testing.assert_close(td2["advantage"], expected)
+    est_cls(value_network=v, **kwargs)(td2)
+    torch.testing.assert_close(loss(td2)["loss_objective"], loss(make_batch())["loss_objective"])
 
 
-def test_n_step_rollout_windows_option():
-    td = make_batch(T=8)
+def test_full_return_with_critic_against_a_loop():
+    td = make_batch(B=2, T=10, seed=3)
     v = critic()
-    out = NStepEstimator(gamma=0.9, n=4, windows="rollout", value_network=v)(td)
+    FullReturnEstimator(gamma=0.8, value_network=v)(td)
     with torch.no_grad():
-        next_value = v(td["next"].select("observation"))["state_value"]
-    ret = n_step_return(td["next", "reward"], next_value, td["next", "done"], td["next", "terminated"], 0.9, 4,
-                        windows="rollout")
-    torch.testing.assert_close(out["value_target"], ret)
-    with pytest.raises(ValueError, match="windows"):
-        NStepEstimator(gamma=0.9, n=4, windows="sliding")
+        V = v(td.select("observation"))["state_value"][..., 0]
+        Vn = v(td["next"].select("observation"))["state_value"][..., 0]
+    r, d, te = td["next", "reward"][..., 0], td["next", "done"][..., 0], td["next", "terminated"][..., 0]
+    for b in range(2):
+        start = 0
+        while start < 10:
+            end = start
+            while not d[b, end] and end < 9:
+                end += 1
+            # R(τ) from the episode's (or batch's) first step, bootstrapped unless it terminated
+            ret = sum(0.8 ** (k - start) * r[b, k] for k in range(start, end + 1))
+            if not te[b, end]:
+                ret = ret + 0.8 ** (end - start + 1) * Vn[b, end]
+            for t in range(start, end + 1):
+                assert abs(td["advantage"][b, t, 0] - (ret - V[b, t])) < 1e-5
+            start = end + 1

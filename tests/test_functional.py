@@ -154,18 +154,20 @@ def test_hand_computed_values():
     assert out == [1.5, 1.0, 1 + 0.5 + 0.25 * 10, 1 + 0.5 * 10]
 
 
-@pytest.mark.parametrize("time_dim", [-2, 1])
-def test_time_dim_elsewhere(time_dim):
+def test_time_first_layout():
+    """[T, B, 1] with time_dim=0 gives the [B, T, 1] results transposed, for every kernel."""
     torch.manual_seed(0)
-    reward = torch.randn(3, 7, 1)
+    reward, value = torch.randn(3, 7, 1), torch.randn(3, 7, 1)
     done = torch.rand(3, 7, 1) < 0.3
-    expected = reward_to_go(reward, done, 0.9)
-    if time_dim == 1:
-        # [T, B, 1] input with time first
-        got = reward_to_go(reward.transpose(0, 1), done.transpose(0, 1), 0.9, time_dim=0).transpose(0, 1)
-    else:
-        got = reward_to_go(reward, done, 0.9, time_dim=time_dim)
-    torch.testing.assert_close(got, expected)
+    term = done & (torch.rand(3, 7, 1) < 0.5)
+    tr = lambda x: x.transpose(0, 1)  # noqa: E731
+    torch.testing.assert_close(tr(reward_to_go(tr(reward), tr(done), 0.9, time_dim=0)), reward_to_go(reward, done, 0.9))
+    torch.testing.assert_close(tr(full_return(tr(reward), tr(done), 0.9, time_dim=0)), full_return(reward, done, 0.9))
+    for windows in ("fixed", "rollout"):
+        torch.testing.assert_close(
+            tr(n_step_return(tr(reward), tr(value), tr(done), tr(term), 0.9, 3, time_dim=0, windows=windows)),
+            n_step_return(reward, value, done, term, 0.9, 3, windows=windows),
+        )
 
 
 def test_long_horizon_is_numerically_sound():
@@ -232,11 +234,39 @@ def test_errors_name_the_bad_input():
         reward_to_go(torch.zeros(5), torch.zeros(5, dtype=torch.bool), 0.9)
 
 
-def test_kernels_keep_no_graph_and_do_not_modify_inputs():
+def test_kernels_do_not_modify_inputs():
     r = torch.randn(2, 6, 1)
     d = torch.rand(2, 6, 1) < 0.3
     r0, d0 = r.clone(), d.clone()
     n_step_return(r, r, d, d, 0.9, 3)
+    n_step_return(r, r, d, d, 0.9, 1)
     full_return(r, d, 0.9)
     assert torch.equal(r, r0) and torch.equal(d, d0)
-    assert math.isclose(reward_to_go(torch.ones(1, 1, 1), torch.ones(1, 1, 1).bool(), 0.0).item(), 1.0)
+
+
+def test_dtypes_and_scalar_gamma_tensors():
+    r = torch.randn(2, 5, 1, dtype=torch.float64)
+    d = torch.zeros(2, 5, 1, dtype=torch.bool)
+    for gamma in (0.9, torch.tensor(0.9), torch.tensor(0.9, dtype=torch.float64)):
+        assert reward_to_go(r, d, gamma).dtype == torch.float64
+    # the output has the reward's dtype on every path, also n = 1 with float64 values
+    assert n_step_return(r.float(), r, d, d, 0.9, 1).dtype == torch.float32
+    assert n_step_return(r.float(), r, d, d, 0.9, 3).dtype == torch.float32
+    # integer rewards are not truncated
+    ints = torch.ones(1, 3, 1, dtype=torch.long)
+    torch.testing.assert_close(reward_to_go(ints, torch.zeros(1, 3, 1, dtype=torch.bool), 0.5),
+                               torch.tensor([[[1.75], [1.5], [1.0]]]))
+
+
+@pytest.mark.parametrize("bad,match", [
+    (dict(gamma=torch.full((2, 5, 1), 0.5)), "gamma must be a scalar"),
+    (dict(gamma=torch.tensor(1.5)), "gamma must lie"),
+    (dict(reward=torch.zeros(2, 5)), "singleton feature dim"),
+    (dict(reward=torch.zeros(2, 0, 1)), "no time steps"),
+    (dict(time_dim=-1), "time_dim"),
+])
+def test_more_bad_inputs(bad, match):
+    args = {"reward": torch.zeros(2, 5, 1), "gamma": 0.9, "time_dim": -2, **bad}
+    done = torch.zeros(args["reward"].shape, dtype=torch.bool)
+    with pytest.raises(ValueError, match=match):
+        reward_to_go(args["reward"], done, args["gamma"], time_dim=args["time_dim"])

@@ -216,3 +216,39 @@ def test_missing_tensorboard_is_a_clear_error(tmp_path, capsys):
         pass
     rc = cli.main(["train", str(CONFIG), "logger.backend=tensorboard", f"logger.run_dir={tmp_path}"])
     assert rc == 2 and "pip install" in capsys.readouterr().err
+
+
+def test_gradient_step_refuses_a_non_finite_gradient():
+    from tensordict import TensorDict
+
+    p = torch.nn.Parameter(torch.tensor([0.0, 1.0]))
+    opt = torch.optim.Adam([p], lr=0.1)
+    finite_loss_inf_grad = (p.abs() ** 0.5).sum()  # d/dp √|p| is infinite at p = 0; the loss is finite
+    with pytest.raises(NonFiniteLossError, match="gradient norm .* at iteration 3"):
+        gradient_step(TensorDict({"loss_objective": finite_loss_inf_grad}, []), opt, [p], 1.0, 3)
+    assert torch.equal(p.data, torch.tensor([0.0, 1.0]))
+
+
+def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
+    """Critic-free REINFORCE: a restarted env cannot continue a carried episode, so a resumed run starts
+    with an empty carry; and a batch that does not continue the carry is refused, naming the env."""
+    from pg_torchrl.data import FinishedEpisodes
+
+    trainer = Trainer(tiny(tmp_path, "collector.frames_per_batch=128", "collector.total_frames=256",
+                           "env.num_envs=2"))
+    trainer.train()
+    assert trainer.updater.episodes.carried_steps > 0  # 64-step rows cut CartPole episodes
+    resumed, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt", ["collector.total_frames=384"],
+                                         resume=True)
+    resumed.updater.episodes._carry = trainer.updater.episodes._carry  # as if the carry had been restored
+    resumed.updater.episodes._carry_valid = trainer.updater.episodes._carry_valid
+    resumed.train()  # start() must drop it before the restarted env's first batch
+    assert resumed.frames == 384
+    fe = FinishedEpisodes()
+    from pg_torchrl.envs import make_env
+
+    env = make_env("CartPole-v1", 2, seed=0)
+    first = env.rollout(30, break_when_any_done=False)
+    fe(first[:, :10].clone())
+    with pytest.raises(ValueError, match="does not continue the carried episode"):
+        fe(first[:, 20:].clone())

@@ -216,12 +216,16 @@ def linear_actor():
 
 def test_critic_gradient_reaches_only_the_critic():
     a, v = linear_actor(), ValueOperator(nn.Linear(4, 1), in_keys=["observation"])
-    out = ReinforceLoss(a, v)(batch())
+    td = batch()
+    # inputs that carry gradient: the loss must treat the advantage and the target as constants
+    td["advantage"] = v(td.select("observation").clone())["state_value"]
+    td["value_target"] = a.module[0](td.select("observation").clone())["logits"][:, :1]
+    out = ReinforceLoss(a, v)(td)
     out["loss_critic"].backward()
     assert all(p.grad is None for p in a.parameters())
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in v.parameters())
     a.zero_grad(), v.zero_grad()
-    out = ReinforceLoss(a, v)(batch())
+    out = ReinforceLoss(a, v)(td)
     out["loss_objective"].backward()
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in v.parameters())
 

@@ -12,6 +12,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBas
 from tensordict.utils import NestedKey
 from torch import Tensor, distributions as d
 from torch.nn import functional as F
+from torchrl.modules.distributions.utils import has_analytic_entropy
 from torchrl.objectives import LossModule
 from torchrl.objectives.value import ValueEstimatorBase
 
@@ -30,9 +31,9 @@ def critic_distance(value: Tensor, target: Tensor, loss_critic_type: str) -> Ten
 def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) -> Tensor:
     """``H[π(·|s)]`` in closed form where the distribution has one, else ``−mean log π(a'|s)`` over
     ``samples`` reparameterized draws ``a' ~ π`` (e.g. TanhNormal). Returned with shape ``[*batch, 1]``."""
-    try:
+    if has_analytic_entropy(dist):
         h = dist.entropy()
-    except NotImplementedError:
+    else:
         a = dist.rsample((samples,)) if dist.has_rsample else dist.sample((samples,))
         h = -dist.log_prob(a).mean(0)
     return h.reshape(*batch_shape, -1).sum(-1, keepdim=True)
@@ -56,6 +57,9 @@ class PolicyGradientLoss(LossModule):
             action: the action taken. Defaults to ``"action"``.
             sample_log_prob: the behaviour policy's ``log π_old(a|s)``. Defaults to ``"action_log_prob"``.
             reward, done, terminated: forwarded to the value estimator; read under ``"next"``.
+            mask: optional bool entry of the batch's shape; where present, only the entries where it is
+                True enter the loss (e.g. the finished episodes marked by ``FinishedEpisodes``).
+                Defaults to ``"mask"``.
         """
 
         advantage: NestedKey = "advantage"
@@ -66,6 +70,7 @@ class PolicyGradientLoss(LossModule):
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
+        mask: NestedKey = "mask"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -189,6 +194,11 @@ class PolicyGradientLoss(LossModule):
         value = self.critic_network(
             tensordict.select(*self.critic_network.in_keys, strict=False)
         ).get(self.tensor_keys.value)
+        if value.shape != target.shape:
+            raise ValueError(
+                f"the critic's {self.tensor_keys.value!r} has shape {list(value.shape)} but "
+                f"{self.tensor_keys.value_target!r} has shape {list(target.shape)}"
+            )
         out.set("loss_critic", self.critic_coeff * critic_distance(value, target, self.loss_critic_type).mean())
         with torch.no_grad():
             var = target.var(correction=0)
@@ -196,7 +206,9 @@ class PolicyGradientLoss(LossModule):
 
     def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, out: TensorDictBase) -> None:
         """``loss_entropy = −entropy_coeff · mean H[π_θ(·|sₜ)]`` when ``entropy_coeff > 0``; the entropy
-        itself is always reported (detached)."""
+        itself is reported (detached) when it has a closed form or is needed anyway."""
+        if self.entropy_coeff == 0 and not has_analytic_entropy(dist):
+            return  # a sampled estimate only for a diagnostic: not worth a draw per update
         entropy = entropy_of(dist, tensordict.batch_size)
         out.set("entropy", entropy.detach().mean())
         if self.entropy_coeff > 0:
@@ -207,6 +219,10 @@ class PolicyGradientLoss(LossModule):
         constant, plus the critic and entropy terms. Works on a shallow copy: the input is not modified."""
         tensordict = tensordict.copy()
         advantage = self._advantage(tensordict)
+        mask = tensordict.get(self.tensor_keys.mask, None)
+        if mask is not None:  # estimate on the whole batch, train on the marked entries
+            mask = mask.reshape(tensordict.shape)
+            tensordict, advantage = tensordict[mask], advantage[mask]
         dist = self._dist(tensordict)
         log_prob = self._log_prob(tensordict, dist)
         out = TensorDict({"loss_objective": -(log_prob * advantage).mean()}, batch_size=[])

@@ -11,6 +11,8 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.value import ValueEstimatorBase
 
+from pg_torchrl.value.functional import _check_gamma
+
 
 def standardize(x: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:
     """``(x − mean) / max(std, eps)`` over all entries, or over the entries where ``mask`` is True."""
@@ -55,9 +57,9 @@ class ReturnEstimatorBase(ValueEstimatorBase):
         device: torch.device | None = None,
     ):
         super().__init__(value_network=value_network, device=device)
-        if not 0.0 <= float(gamma) <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        self.register_buffer("gamma", torch.tensor(float(gamma), device=self._device))
+        _check_gamma(gamma)
+        # float64: the kernels scan in float64, a float32 γ would cost digits over long horizons
+        self.register_buffer("gamma", torch.tensor(float(gamma), dtype=torch.float64, device=self._device))
         self.normalize_advantage = normalize_advantage
         self.time_dim = time_dim
 

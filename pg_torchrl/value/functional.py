@@ -12,7 +12,8 @@ All kernels are built on one primitive, a discounted window sum with resets comp
 (a Hillis–Steele scan over the linear recurrence ``Sₜ = xₜ + cₜ Sₜ₊₁``): ``⌈log₂ n⌉`` vectorized
 steps, no Python loop over time or batch, and only products of discounts ``γ ≤ 1`` (no ``γ⁻ᵗ`` factors
 that overflow over thousands of steps). The scan runs in float64 (the products ``γ^{2ᵏ}`` built by
-repeated squaring would otherwise lose digits over thousands of steps) and returns the input's dtype.
+repeated squaring would otherwise lose digits over thousands of steps) and returns the reward's dtype
+(the default float dtype for integer rewards). ``gamma`` is a number or a 0-dim tensor in ``[0, 1]``.
 
 Reference: the seed derivation, "Stepping Through Policy Gradients: From REINFORCE to PPO" — REINFORCE
 (full return R(τ)), reward-to-go, and the n-step return of A2C.
@@ -25,28 +26,40 @@ from torch import Tensor
 __all__ = ["reward_to_go", "full_return", "n_step_return", "WINDOWS"]
 
 
-def _check(name: str, x: Tensor, like: Tensor) -> None:
-    if x.shape != like.shape:
-        raise ValueError(
-            f"{name} has shape {tuple(x.shape)} but reward has shape {tuple(like.shape)}; "
-            "all inputs must be [*B, T, 1] with the same shape"
-        )
-
-
 def _check_inputs(reward: Tensor, time_dim: int, **others: Tensor) -> None:
     if reward.ndim < 2:
+        raise ValueError(f"reward must have at least 2 dims ([*B, T, 1]), got shape {tuple(reward.shape)}")
+    if reward.shape[-1] != 1:
         raise ValueError(
-            f"reward must have at least 2 dims ([*B, T, 1]), got shape {tuple(reward.shape)}"
+            f"reward must end in a singleton feature dim ([*B, T, 1]), got shape {tuple(reward.shape)}"
         )
-    if not -reward.ndim <= time_dim < reward.ndim:
-        raise ValueError(f"time_dim={time_dim} is out of range for a {reward.ndim}-dim reward")
+    if not -reward.ndim <= time_dim < reward.ndim or time_dim % reward.ndim == reward.ndim - 1:
+        raise ValueError(f"time_dim={time_dim} is not a time dimension of a {reward.ndim}-dim reward [*B, T, 1]")
+    if reward.shape[time_dim] == 0:
+        raise ValueError(f"reward has no time steps (shape {tuple(reward.shape)}, time_dim={time_dim})")
     for name, x in others.items():
-        _check(name, x, reward)
+        if x.shape != reward.shape:
+            raise ValueError(
+                f"{name} has shape {tuple(x.shape)} but reward has shape {tuple(reward.shape)}; "
+                "all inputs must be [*B, T, 1] with the same shape"
+            )
 
 
-def _check_gamma(gamma: float | Tensor) -> None:
-    if not torch.is_tensor(gamma) and not 0.0 <= float(gamma) <= 1.0:
-        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+def _check_gamma(gamma: float | Tensor) -> float | Tensor:
+    """A discount in [0, 1]: a Python number or a 0-dim tensor."""
+    if torch.is_tensor(gamma):
+        if gamma.ndim != 0:
+            raise ValueError(f"gamma must be a scalar (a number or a 0-dim tensor), got shape {tuple(gamma.shape)}")
+        value = float(gamma)
+    else:
+        value = float(gamma)
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {value}")
+    return gamma
+
+
+def _out_dtype(reward: Tensor) -> torch.dtype:
+    return reward.dtype if reward.is_floating_point() else torch.get_default_dtype()
 
 
 def _shift(x: Tensor, k: int) -> Tensor:
@@ -90,10 +103,6 @@ def _to_last(x: Tensor, time_dim: int) -> Tensor:
     return x.transpose(time_dim, -1)
 
 
-def _work_dtype(x: Tensor) -> torch.dtype:
-    return torch.float64 if x.dtype != torch.float64 else x.dtype
-
-
 def reward_to_go(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_dim: int = -2) -> Tensor:
     """Discounted reward-to-go within each episode.
 
@@ -112,9 +121,9 @@ def reward_to_go(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_di
     """
     _check_inputs(reward, time_dim, done=done)
     _check_gamma(gamma)
-    r = _to_last(reward, time_dim).to(_work_dtype(reward))
+    r = _to_last(reward, time_dim).to(torch.float64)
     carry = gamma * (~_to_last(done, time_dim).bool()).to(r.dtype)
-    return _to_last(_window_sum(r, carry, r.shape[-1]), time_dim).to(reward.dtype)
+    return _to_last(_window_sum(r, carry, r.shape[-1]), time_dim).to(_out_dtype(reward))
 
 
 def full_return(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_dim: int = -2) -> Tensor:
@@ -181,8 +190,8 @@ def n_step_return(
     if windows not in WINDOWS:
         raise ValueError(f"windows must be one of {WINDOWS}, got {windows!r}")
     if n == 1:  # TD(0): rₜ + γ (1 − terminatedₜ) V(s'ₜ), no window to sum
-        return reward + next_state_value.masked_fill(terminated.bool(), 0.0).mul_(gamma)
-    r = _to_last(reward, time_dim).to(_work_dtype(reward))
+        return (reward + next_state_value.masked_fill(terminated.bool(), 0.0).mul_(gamma)).to(_out_dtype(reward))
+    r = _to_last(reward, time_dim).to(torch.float64)
     v = _to_last(next_state_value, time_dim).to(r.dtype)
     d = _to_last(done, time_dim).bool()
     term = _to_last(terminated, time_dim).bool()
@@ -201,7 +210,7 @@ def n_step_return(
     end = torch.minimum(next_cut, (idx + n - 1).clamp(max=T - 1))
     m = (end - idx + 1).to(r.dtype)
     bootstrap = torch.where(term, torch.zeros_like(v), v).gather(-1, end)
-    return _to_last(rewards + gamma_t**m * bootstrap, time_dim).to(reward.dtype)
+    return _to_last(rewards + gamma_t**m * bootstrap, time_dim).to(_out_dtype(reward))
 
 
 def _from_episode_start(x: Tensor, done: Tensor, *, time_dim: int = -2) -> Tensor:
