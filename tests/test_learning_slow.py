@@ -1,0 +1,31 @@
+"""Longer learning runs over several seeds (``python -m pytest -m slow``; excluded by default)."""
+from pathlib import Path
+
+import pytest
+
+from pg_torchrl.config import load_config
+from pg_torchrl.pipeline import Trainer
+
+CONFIGS = Path(__file__).parent.parent / "configs"
+
+
+def steps_to(cfg_name, seed, frames, threshold, tmp_path, *extra):
+    cfg = load_config(CONFIGS / cfg_name, [f"seed={seed}", f"collector.total_frames={frames}", "logger.backend=none",
+                                           "logger.progress=false", "logger.checkpoint_interval=0",
+                                           f"logger.run_dir={tmp_path}", *extra])
+    trainer = Trainer(cfg)
+    trainer.train()
+    h = trainer.history
+    return next((f for f, r in zip(h.eval_frames, h.eval_return) if r >= threshold), None)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reinforce_solves_cartpole(seed, tmp_path):
+    assert steps_to("reinforce_cartpole.yaml", seed, 160_000, 475, tmp_path, "eval.interval=2") is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a2c_solves_cartpole(seed, tmp_path):
+    assert steps_to("a2c_cartpole.yaml", seed, 300_000, 475, tmp_path, "eval.interval=250") is not None
