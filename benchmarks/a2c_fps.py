@@ -86,7 +86,6 @@ def part_fps(frames: int, rounds: int) -> None:
     for r in range(rounds):
         rows["pg_torchrl"].append(ours(frames, r, "eval.interval=0", "eval.episodes=1")[0]["fps"])
         rows["Stable-Baselines3 2.9"].append(sb3_fps(frames, r))
-    ours_fps = statistics.median(rows["pg_torchrl"])
     print(f"## training frames/s, {frames} frames per run, {rounds} interleaved rounds\n")
     print("| implementation | frames/s per round | median | vs SB3 |")
     print("|---|---|---:|---:|")

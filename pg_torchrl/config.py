@@ -15,6 +15,9 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.envs import BACKENDS, check_env_id
+from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS
+from pg_torchrl.objectives.common import CRITIC_LOSSES
+from pg_torchrl.value.functional import WINDOWS
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict"]
 
@@ -166,12 +169,12 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.algorithm in ALGORITHMS, "algorithm", cfg.algorithm, f"one of {ALGORITHMS}")
     _require(cfg.estimator.name in ESTIMATORS, "estimator.name", cfg.estimator.name, f"one of {ESTIMATORS}")
     _require(cfg.logger.backend in LOGGERS, "logger.backend", cfg.logger.backend, f"one of {LOGGERS}")
-    _require(cfg.model.activation in ("tanh", "relu", "elu"), "model.activation", cfg.model.activation,
-             "one of ('tanh', 'relu', 'elu')")
-    _require(cfg.model.continuous_distribution in ("tanh_normal", "normal"), "model.continuous_distribution",
-             cfg.model.continuous_distribution, "'tanh_normal' or 'normal'")
-    _require(cfg.loss.loss_critic_type in ("l2", "smooth_l1", "l1"), "loss.loss_critic_type",
-             cfg.loss.loss_critic_type, "one of ('l2', 'smooth_l1', 'l1')")
+    _require(cfg.model.activation in ACTIVATIONS, "model.activation", cfg.model.activation,
+             f"one of {tuple(ACTIVATIONS)}")
+    _require(cfg.model.continuous_distribution in CONTINUOUS_DISTRIBUTIONS, "model.continuous_distribution",
+             cfg.model.continuous_distribution, f"one of {CONTINUOUS_DISTRIBUTIONS}")
+    _require(cfg.loss.loss_critic_type in CRITIC_LOSSES, "loss.loss_critic_type",
+             cfg.loss.loss_critic_type, f"one of {CRITIC_LOSSES}")
     _require(0.0 <= cfg.estimator.gamma <= 1.0, "estimator.gamma", cfg.estimator.gamma, "a value in [0, 1]")
     _require(0.0 <= cfg.estimator.lmbda <= 1.0, "estimator.lmbda", cfg.estimator.lmbda, "a value in [0, 1]")
     for key, value in [
@@ -198,8 +201,7 @@ def validate(cfg: TrainConfig) -> None:
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
     _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
-    _require(cfg.estimator.windows in ("fixed", "rollout"), "estimator.windows", cfg.estimator.windows,
-             "'fixed' or 'rollout'")
+    _require(cfg.estimator.windows in WINDOWS, "estimator.windows", cfg.estimator.windows, f"one of {WINDOWS}")
     _require(cfg.seed >= 0, "seed", cfg.seed, "an integer >= 0")
     _require(cfg.loss.entropy_coeff >= 0, "loss.entropy_coeff", cfg.loss.entropy_coeff, "a value >= 0")
     _require(cfg.loss.critic_coeff >= 0, "loss.critic_coeff", cfg.loss.critic_coeff, "a value >= 0")

@@ -21,6 +21,7 @@ from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, Probabil
 __all__ = ["make_actor", "make_critic", "make_actor_critic", "ACTIVATIONS"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+CONTINUOUS_DISTRIBUTIONS = ("tanh_normal", "normal")
 
 
 class _GaussianHead(nn.Module):

@@ -6,7 +6,6 @@ is only how a batch becomes an update — an :class:`Updater` — and the rest i
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 from torchrl.objectives.value import GAE, ValueEstimatorBase
 
+from pg_torchrl._io import atomic_write
 from pg_torchrl.config import TrainConfig, to_dict
 from pg_torchrl.data import FinishedEpisodes, minibatches
 from pg_torchrl.envs import fit_obs_norm, make_env
@@ -207,19 +207,8 @@ def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, max_step
 
 
 def save_checkpoint(path: str | Path, state: dict) -> None:
-    """``torch.save`` to a temporary file, then an atomic rename: an interrupted save leaves the previous
-    checkpoint intact, never a partial file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """``torch.save`` through :func:`atomic_write`."""
+    atomic_write(path, lambda f: torch.save(state, f))
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -350,7 +339,7 @@ class Trainer:
 
     def train(self) -> dict:
         cfg = self.cfg
-        (self.run_dir / "config.yaml").write_text(_yaml(to_dict(cfg)))
+        atomic_write(self.run_dir / "config.yaml", lambda f: f.write(_yaml(to_dict(cfg)).encode()))
         remaining = cfg.collector.total_frames - self.frames  # < total when resuming
         self.updater.start()
         collector = Collector(

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pg_torchrl._io import atomic_write
+
 
 def _pyplot():
     import matplotlib
@@ -14,6 +16,11 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _save(fig, path) -> None:
+    """PNG through a temporary file and a rename, so an interrupted save leaves no partial figure."""
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
 
 
 def plot_history(history, *, title: str, path: str | Path) -> Path:
@@ -31,7 +38,7 @@ def plot_history(history, *, title: str, path: str | Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -59,6 +66,6 @@ def plot_curves(
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
     plt.close(fig)
     return Path(path)

@@ -1,5 +1,4 @@
 """Return kernels against naive reference loops and against TorchRL's kernels."""
-import math
 
 import pytest
 import torch

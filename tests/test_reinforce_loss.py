@@ -299,3 +299,24 @@ def test_bad_constructor_arguments():
         ReinforceLoss(linear_actor(), entropy_coeff=-1.0)
     with pytest.raises(TypeError):
         ReinforceLoss(linear_actor(), entropy_coef=0.1)  # TorchRL's spelling only
+
+
+def test_make_value_estimator_accepts_torchrl_enum_and_warns_on_missing_critic():
+    from torchrl.objectives.utils import ValueEstimators
+    from torchrl.objectives.value import GAE
+
+    v = ValueOperator(nn.Linear(4, 1), in_keys=["observation"])
+    loss = ReinforceLoss(linear_actor(), v).make_value_estimator(ValueEstimators.GAE, gamma=0.9, lmbda=0.8)
+    assert isinstance(loss.value_estimator, GAE) and loss.value_estimator.value_network is v
+    with pytest.warns(UserWarning, match="no value_network"):
+        ReinforceLoss(linear_actor(), v).make_value_estimator(RewardToGoEstimator(gamma=0.9))
+    with pytest.raises(TypeError, match="ValueEstimatorBase"):
+        ReinforceLoss(linear_actor()).make_value_estimator("gae")
+
+
+def test_loss_trains_only_on_masked_entries():
+    td = batch(6)
+    mask = torch.tensor([True, False, True, True, False, True])
+    loss = ReinforceLoss(linear_actor())
+    masked = loss(td.clone().set("mask", mask))["loss_objective"]
+    torch.testing.assert_close(masked, loss(td[mask])["loss_objective"])

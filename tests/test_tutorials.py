@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -27,3 +28,28 @@ def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
     for row in ("| True | reward-to-go |", "| True | full return |", "| False | reward-to-go |",
                 "| False | full return |"):
         assert row in out
+
+
+def test_tutorial_02_a2c_n_step_tiny(tmp_path):
+    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tutorials" / "02_a2c_n_step.py")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
+    out = proc.stdout
+    for png in ("a2c_n_step.png", "a2c_n_step_eval.png", "a2c_n_step_bias_variance.png"):
+        assert (tmp_path / png).is_file(), png
+    # the hand-worked kernel check, the bias/variance tables (2 critics × 4 n, + the MC reference per batch)
+    # and the learning table were printed
+    assert "| t | terminated | truncated | V(s'ₜ) | n=1 | by hand |" in out
+    assert "n_step_return equals the loop of eq. (1)" in out
+    assert "| critic | n | Var[Â⁽ⁿ⁾ \\| s, a] |" in out
+    assert "| critic | n | Var of Â over the batch |" in out
+    for critic in ("A2C's own", "fitted to G"):
+        for n in ("1", "5", "20", "∞"):
+            assert out.count(f"| {critic} | {n} |") == 2, (critic, n)
+        assert f"| {critic} | MC |" in out
+    assert "| n | final eval return, mean ± std over seeds |" in out
+    for n in ("1", "5", "20", "∞"):  # one learning-table row per n: "| 5 | 47.2 ± 9.3 | …"
+        assert re.search(rf"^\| {n} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE), n

@@ -4,6 +4,7 @@ Every ``loss_*`` term is a mean over the transitions of the batch; diagnostics a
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -14,9 +15,10 @@ from torch import Tensor, distributions as d
 from torch.nn import functional as F
 from torchrl.modules.distributions.utils import has_analytic_entropy
 from torchrl.objectives import LossModule
-from torchrl.objectives.value import ValueEstimatorBase
+from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
+from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEstimator, ValueEstimatorBase
 
-_CRITIC_LOSSES = ("l2", "smooth_l1", "l1")
+CRITIC_LOSSES = ("l2", "smooth_l1", "l1")
 
 
 def critic_distance(value: Tensor, target: Tensor, loss_critic_type: str) -> Tensor:
@@ -91,8 +93,8 @@ class PolicyGradientLoss(LossModule):
                 f"actor_network must be a probabilistic actor with .get_dist() (e.g. torchrl.modules."
                 f"ProbabilisticActor), got {type(actor_network).__name__}"
             )
-        if loss_critic_type not in _CRITIC_LOSSES:
-            raise ValueError(f"loss_critic_type must be one of {_CRITIC_LOSSES}, got {loss_critic_type!r}")
+        if loss_critic_type not in CRITIC_LOSSES:
+            raise ValueError(f"loss_critic_type must be one of {CRITIC_LOSSES}, got {loss_critic_type!r}")
         for name, value in (("entropy_coeff", entropy_coeff), ("critic_coeff", critic_coeff)):
             if not value >= 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
@@ -126,12 +128,29 @@ class PolicyGradientLoss(LossModule):
                 f"{type(self).__name__} has no default value estimator: pass one, e.g. "
                 "loss.make_value_estimator(RewardToGoEstimator(gamma=0.99))"
             )
+        if isinstance(value_type, ValueEstimators):  # TorchRL's enum: GAE, TD0, TD1, TDLambda
+            kind = value_type
+            classes = {ValueEstimators.GAE: GAE, ValueEstimators.TD0: TD0Estimator,
+                       ValueEstimators.TD1: TD1Estimator, ValueEstimators.TDLambda: TDLambdaEstimator}
+            if kind not in classes:
+                raise ValueError(f"value estimator {kind} is not supported by {type(self).__name__}")
+            hyperparams = {**default_value_kwargs(kind), **hyperparams}
+            if kind == ValueEstimators.GAE:
+                hyperparams.setdefault("vectorized", True)  # TorchRL's GAE loops in Python otherwise
+            value_type = classes[kind]
         if isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase):
             hyperparams.setdefault("value_network", self.critic_network)
             value_type = value_type(**hyperparams)
         elif not isinstance(value_type, ValueEstimatorBase):
             raise TypeError(
-                f"value_type must be a ValueEstimatorBase instance or subclass, got {value_type!r}"
+                f"value_type must be a ValueEstimatorBase instance or subclass, or a ValueEstimators "
+                f"member, got {value_type!r}"
+            )
+        elif value_type.value_network is None and self.critic_network is not None:
+            warnings.warn(
+                f"{type(value_type).__name__} has no value_network but {type(self).__name__} has a critic: "
+                "the advantage will not use the critic as baseline; pass value_network=critic",
+                stacklevel=2,
             )
         self._value_estimator = value_type
         self.value_type = type(value_type)

@@ -102,6 +102,17 @@ class ReturnEstimatorBase(ValueEstimatorBase):
     def _needs_values(self) -> bool:
         return self.value_network is not None
 
+    @property
+    def in_keys(self):
+        keys = [("next", self.tensor_keys.reward), ("next", self.tensor_keys.done),
+                ("next", self.tensor_keys.terminated)]
+        net = self.value_network
+        if net is not None:
+            keys = [*net.in_keys, *keys, *[("next", k) for k in net.in_keys]]
+        elif self._needs_values:
+            keys = [self.tensor_keys.value, ("next", self.tensor_keys.value), *keys]
+        return keys
+
     def _check(self, td: TensorDictBase) -> None:
         if td.batch_dims < 1:
             raise ValueError(

@@ -55,9 +55,11 @@ class FullReturnEstimator(ReturnEstimatorBase):
     """Full-episode return ``R(τ) = Σₜ γᵗ rₜ`` for every step of the episode; ``advantage = R(τ) − V(sₜ)``
     with a critic.
 
-    ``Σₜ ∇log π(aₜ|sₜ) R(τ)`` is the original REINFORCE estimator: unbiased for any ``γ``, and of higher
-    variance than reward-to-go (rewards earned before ``aₜ`` add noise, not signal). An episode that
-    started before the batch counts from the batch's first step. With a critic, ``R(τ)`` is bootstrapped at
+    ``Σₜ ∇log π(aₜ|sₜ) R(τ)`` is the original REINFORCE estimator: unbiased for any ``γ`` on whole
+    episodes, and of higher variance than reward-to-go (rewards earned before ``aₜ`` add noise, not
+    signal). An episode that started before the batch counts from the batch's first step, so its steps
+    are discounted from there, not from the episode start: for ``γ < 1`` that piece is not the unbiased
+    estimator (critic-free training sees only whole episodes through ``FinishedEpisodes``). With a critic, ``R(τ)`` is bootstrapped at
     cuts as in :class:`RewardToGoEstimator`, and ``value_target`` is the reward-to-go (what ``V(sₜ)``
     estimates), not ``R(τ)``.
 
