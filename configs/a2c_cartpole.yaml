@@ -37,4 +37,5 @@ eval:
 logger:
   backend: csv
   run_dir: runs
+  log_interval: 25  # short batches: one logger write per 25 updates
   checkpoint_interval: 500

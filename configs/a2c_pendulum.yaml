@@ -36,4 +36,5 @@ eval:
   episodes: 10
 logger:
   backend: csv
+  log_interval: 25  # short batches: one logger write per 25 updates
   checkpoint_interval: 1000

@@ -95,6 +95,7 @@ class LoggerConfig:
     run_dir: str = "runs"  # runs go to <run_dir>/<name>
     name: Optional[str] = None  # default: <algorithm>_<env>_<estimator>_s<seed>_<time>
     checkpoint_interval: int = 10  # iterations between checkpoints (0: only at the end)
+    log_interval: int = 1  # iterations between logger writes
     progress: bool = True  # tqdm progress bar
 
 
@@ -186,6 +187,7 @@ def validate(cfg: TrainConfig) -> None:
         ("optim.num_minibatches", cfg.optim.num_minibatches),
         ("eval.episodes", cfg.eval.episodes),
         ("num_threads", cfg.num_threads),
+        ("logger.log_interval", cfg.logger.log_interval),
     ]:
         _require(value >= 1, key, value, "an integer >= 1")
     for key, value in [("eval.interval", cfg.eval.interval), ("logger.checkpoint_interval", cfg.logger.checkpoint_interval)]:

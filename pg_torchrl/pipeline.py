@@ -370,7 +370,8 @@ class Trainer:
                 self.history.frames.append(self.frames)
                 self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
                 logs.update({"train/episode_return": batch_return, "train/fps": fps})
-                self._log({k: v for k, v in logs.items() if math.isfinite(v)})
+                if self.iteration % cfg.logger.log_interval == 0:
+                    self._log({k: v for k, v in logs.items() if math.isfinite(v)})
                 if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
                     self.evaluate()
                 if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
