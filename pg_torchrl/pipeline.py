@@ -380,7 +380,7 @@ class Trainer:
                 postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
                 if self.history.eval_return:
                     postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
-                bar.set_postfix(postfix)
+                bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
         except KeyboardInterrupt:
             # Outside an update the state is that of the last finished iteration: keep it (resume with
             # `pg-torchrl resume`). Inside one, parameters may be half-stepped: keep the last checkpoint.
