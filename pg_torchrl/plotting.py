@@ -58,7 +58,7 @@ def plot_curves(
     for label, runs in curves.items():
         ys = np.stack([np.interp(grid, x, y) for x, y in runs])
         mean = ys.mean(0)
-        ax.plot(grid, mean, label=f"{label} (n={len(runs)})")
+        ax.plot(grid, mean, label=f"{label} ({len(runs)} seeds)")
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2)
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
