@@ -103,8 +103,7 @@ def part_learning(frames: int, seeds: list[int]) -> None:
     ours_steps = []
     for s in seeds:
         _, trainer = ours(frames, s, "eval.interval=250")  # 250 iterations × 40 frames = 10k steps
-        h = trainer.history
-        ours_steps.append(next((f for f, r in zip(h.eval_frames, h.eval_return) if r >= 475), None))
+        ours_steps.append(trainer.history.first_reach(475))
     sb3_steps = [sb3_steps_to(475, frames, s) for s in seeds]
     for name, steps in (("pg_torchrl", ours_steps), ("Stable-Baselines3 2.9", sb3_steps)):
         print(f"| {name} | " + " | ".join("not reached" if x is None else str(x) for x in steps) + " |")

@@ -19,7 +19,8 @@ from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS
 from pg_torchrl.objectives.common import CRITIC_LOSSES
 from pg_torchrl.value.functional import WINDOWS
 
-__all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict"]
+__all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
+           "config_differences"]
 
 ALGORITHMS = ("reinforce", "a2c")
 ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
@@ -252,6 +253,21 @@ def _check_env(env_id: str) -> None:
         )
     if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
         raise ConfigError(f"env.id={env_id!r}: observation space {obs_space} is not a flat Box vector")
+
+
+def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
+    """The dotted keys whose values differ between two configs (to check that two arms of an
+    experiment differ only where intended)."""
+
+    def flat(d, prefix=""):
+        for key, value in d.items():
+            if isinstance(value, dict):
+                yield from flat(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", value
+
+    fa, fb = dict(flat(to_dict(a))), dict(flat(to_dict(b)))
+    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
 
 
 def to_dict(cfg: TrainConfig) -> dict:

@@ -228,6 +228,10 @@ class History:
     eval_return: list[float] = field(default_factory=list)
     eval_std: list[float] = field(default_factory=list)
 
+    def first_reach(self, threshold: float) -> int | None:
+        """Env steps at the first evaluation whose mean return is ≥ ``threshold`` (None: never)."""
+        return next((f for f, r in zip(self.eval_frames, self.eval_return) if r >= threshold), None)
+
 
 class Trainer:
     """Builds every box of the data flow from a :class:`~pg_torchrl.config.TrainConfig` and runs it.

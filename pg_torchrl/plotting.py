@@ -43,6 +43,13 @@ def plot_history(history, *, title: str, path: str | Path) -> Path:
     return Path(path)
 
 
+def finite_curve(x, y) -> tuple[np.ndarray, np.ndarray]:
+    """Finite points, one per x (the last one wins), sorted by x, as ``np.interp`` needs."""
+    points = {int(a): float(b) for a, b in zip(x, y) if np.isfinite(b)}
+    xs = np.array(sorted(points))
+    return xs, np.array([points[a] for a in xs])
+
+
 def plot_curves(
     curves: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]],
     *,

@@ -94,3 +94,11 @@ def test_unservable_action_space():
     gym.register("PgTorchrlTestMultiDiscrete-v0", entry_point=_MultiDiscreteEnv)
     with pytest.raises(ConfigError, match="action space MultiDiscrete"):
         load_config(BASE, ["env.id=PgTorchrlTestMultiDiscrete-v0"])
+
+
+def test_config_differences_names_the_changed_keys():
+    from pg_torchrl.config import config_differences
+
+    a = load_config(BASE)
+    assert config_differences(a, load_config(BASE, ["seed=4", "optim.lr=0.5"])) == ["optim.lr", "seed"]
+    assert config_differences(a, a) == []

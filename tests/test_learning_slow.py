@@ -15,8 +15,7 @@ def steps_to(cfg_name, seed, frames, threshold, tmp_path, *extra):
                                            f"logger.run_dir={tmp_path}", *extra])
     trainer = Trainer(cfg)
     trainer.train()
-    h = trainer.history
-    return next((f for f, r in zip(h.eval_frames, h.eval_return) if r >= threshold), None)
+    return trainer.history.first_reach(threshold)
 
 
 @pytest.mark.slow

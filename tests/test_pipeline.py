@@ -252,3 +252,13 @@ def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
     fe(first[:, :10].clone())
     with pytest.raises(ValueError, match="does not continue the carried episode"):
         fe(first[:, 20:].clone())
+
+
+def test_history_first_reach_and_finite_curve():
+    from pg_torchrl.pipeline import History
+    from pg_torchrl.plotting import finite_curve
+
+    h = History(eval_frames=[10, 20, 30], eval_return=[100.0, 480.0, 500.0], eval_std=[0, 0, 0])
+    assert h.first_reach(475) == 20 and h.first_reach(501) is None
+    xs, ys = finite_curve([30, 10, 20, 20], [3.0, float("nan"), 1.0, 2.0])
+    assert xs.tolist() == [20, 30] and ys.tolist() == [2.0, 3.0]

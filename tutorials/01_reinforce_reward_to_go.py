@@ -52,13 +52,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
-from pg_torchrl.config import TrainConfig, load_config, to_dict
+from pg_torchrl.config import TrainConfig, config_differences, load_config
 from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.pipeline import History, Trainer
-from pg_torchrl.plotting import plot_curves
+from pg_torchrl.plotting import finite_curve, plot_curves
 from pg_torchrl.value import FullReturnEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import full_return, reward_to_go
 
@@ -274,8 +274,8 @@ def measure_gradient_variance(budget: Budget, work: Path) -> None:
             lo, hi = np.nanpercentile(snr_boot[name] / snr_boot["full return R(τ)"], [2.5, 97.5])
             rows.append((gamma, name, st, f"{st['snr'] / base:.2f} [{lo:.2f}, {hi:.2f}]"))
     print()
-    print(f"| γ | estimator | total variance tr Σ̂ | ‖ḡ‖² | SNR = ‖ḡ‖²/tr Σ̂ | debiased SNR | "
-          f"SNR ÷ SNR(full return) [95% CI] |")
+    print("| γ | estimator | total variance tr Σ̂ | ‖ḡ‖² | SNR = ‖ḡ‖²/tr Σ̂ | debiased SNR | "
+          "SNR ÷ SNR(full return) [95% CI] |")
     print("|---|---|---|---|---|---|---|")
     for gamma, name, st, ratio in rows:
         print(f"| {gamma} | {name} | {st['total_var']:.4g} | {st['signal']:.4g} | {st['snr']:.4f} | "
@@ -294,33 +294,6 @@ def arm_config(estimator: str, seed: int, normalize: bool, budget: Budget) -> Tr
                  f"seed={seed}", f"estimator.name={estimator}", f"estimator.normalize_advantage={normalize}"]
     path = FULL_RETURN_CONFIG if estimator == "full_return" and FULL_RETURN_CONFIG.is_file() else CONFIG
     return load_config(path, overrides)
-
-
-def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
-    def flat(d, prefix=""):
-        for key, value in d.items():
-            if isinstance(value, dict):
-                yield from flat(value, f"{prefix}{key}.")
-            else:
-                yield f"{prefix}{key}", value
-
-    fa, fb = dict(flat(to_dict(a))), dict(flat(to_dict(b)))
-    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
-
-
-def first_reach(history: History, threshold: float = SOLVED) -> int | None:
-    """Env steps at the first evaluation whose mean return is ≥ ``threshold`` (None: never)."""
-    for frames, ret in zip(history.eval_frames, history.eval_return):
-        if ret >= threshold:
-            return frames
-    return None
-
-
-def curve(x, y) -> tuple[np.ndarray, np.ndarray]:
-    """Finite points, one per x (the last one wins), sorted by x, as ``np.interp`` needs."""
-    points = {int(a): float(b) for a, b in zip(x, y) if np.isfinite(b)}
-    xs = np.array(sorted(points))
-    return xs, np.array([points[a] for a in xs])
 
 
 def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
@@ -352,8 +325,8 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
     fpb, total = 4000, budget.total_frames
     for setting, normalize in settings.items():
         suffix = "" if normalize else "_raw"
-        train = {f"{label}": [curve(h.frames, h.train_return) for h, _ in results[(setting, label)]] for label in arms}
-        evals = {f"{label}": [curve(h.eval_frames, h.eval_return) for h, _ in results[(setting, label)]]
+        train = {f"{label}": [finite_curve(h.frames, h.train_return) for h, _ in results[(setting, label)]] for label in arms}
+        evals = {f"{label}": [finite_curve(h.eval_frames, h.eval_return) for h, _ in results[(setting, label)]]
                  for label in arms}
         title = f"REINFORCE on CartPole-v1, normalize_advantage={normalize}"
         pngs.append(plot_curves(train, grid=np.linspace(fpb, total, 100), path=out_dir / f"reinforce_reward_to_go{suffix}.png",
@@ -372,8 +345,8 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
         for label in arms:
             runs = results[(setting, label)]
             final = np.array([s["eval_return"] for _, s in runs])
-            over_run = np.array([np.mean(curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-            reach = [first_reach(h) for h, _ in runs]
+            over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
+            reach = [h.first_reach(SOLVED) for h, _ in runs]
             per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
             n_reached = sum(r is not None for r in reach)
             print(f"| {normalize} | {label} | {final.mean():.1f} ± {final.std():.1f} | "

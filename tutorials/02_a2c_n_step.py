@@ -89,12 +89,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
+from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import A2CLoss
 from pg_torchrl.pipeline import History, Trainer
-from pg_torchrl.plotting import plot_curves
+from pg_torchrl.plotting import finite_curve, plot_curves
 from pg_torchrl.value import NStepEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import n_step_return, reward_to_go
 
@@ -570,33 +570,6 @@ def arm_config(base: TrainConfig, n: float, seed: int, budget: Budget) -> TrainC
     return apply_overrides(base, overrides)
 
 
-def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
-    def flat(d, prefix=""):
-        for key, value in d.items():
-            if isinstance(value, dict):
-                yield from flat(value, f"{prefix}{key}.")
-            else:
-                yield f"{prefix}{key}", value
-
-    fa, fb = dict(flat(to_dict(a))), dict(flat(to_dict(b)))
-    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
-
-
-def first_reach(history: History, threshold: float = SOLVED) -> int | None:
-    """Env steps at the first evaluation whose mean return is ≥ ``threshold`` (None: never)."""
-    for frames, ret in zip(history.eval_frames, history.eval_return):
-        if ret >= threshold:
-            return frames
-    return None
-
-
-def curve(x, y) -> tuple[np.ndarray, np.ndarray]:
-    """Finite points, one per x (the last one wins), sorted by x, as ``np.interp`` needs."""
-    points = {int(a): float(b) for a, b in zip(x, y) if np.isfinite(b)}
-    xs = np.array(sorted(points))
-    return xs, np.array([points[a] for a in xs])
-
-
 def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_dir: Path) -> list[Path]:
     fpb = NUM_ENVS * STEPS_PER_BATCH
     print("## Part 4 — learning curves: A2C on CartPole-v1, n ∈ {1, 5, 20, ∞}\n")
@@ -624,8 +597,8 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
 
     total = budget.total_frames
     legend = {name: f"{name[2:]}-step" for name in results}  # plot_curves appends "(n=<seeds>)"
-    train = {legend[k]: [curve(h.frames, h.train_return) for h, _ in runs] for k, runs in results.items()}
-    evals = {legend[k]: [curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in results.items()}
+    train = {legend[k]: [finite_curve(h.frames, h.train_return) for h, _ in runs] for k, runs in results.items()}
+    evals = {legend[k]: [finite_curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in results.items()}
     title = f"A2C on CartPole-v1, {NUM_ENVS} envs × {STEPS_PER_BATCH} steps per batch, fixed n-step windows"
     pngs = [
         plot_curves(train, grid=np.linspace(fpb, total, 100), path=out_dir / "a2c_n_step.png",
@@ -640,8 +613,8 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
     print("|---|---|---|---|---|")
     for name, runs in results.items():
         final = np.array([s["eval_return"] for _, s in runs])
-        over_run = np.array([np.mean(curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-        reach = [first_reach(h) for h, _ in runs]
+        over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
+        reach = [h.first_reach(SOLVED) for h, _ in runs]
         per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
         print(f"| {name[2:]} | {final.mean():.1f} ± {final.std():.1f} | {over_run.mean():.1f} ± {over_run.std():.1f} | "
               f"{per_seed} | {sum(r is not None for r in reach)}/{len(reach)} |")
