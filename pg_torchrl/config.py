@@ -22,7 +22,7 @@ from pg_torchrl.value.functional import WINDOWS
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
            "config_differences"]
 
-ALGORITHMS = ("reinforce", "a2c")
+ALGORITHMS = ("reinforce", "a2c", "trpo")
 ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
 LOGGERS = ("csv", "tensorboard", "none")
 
@@ -85,6 +85,18 @@ class OptimConfig:
 
 
 @dataclass
+class TRPOConfig:
+    max_kl: float = 0.01  # δ, the trust region on the mean KL
+    cg_iterations: int = 10
+    cg_residual_tol: float = 1.0e-10
+    damping: float = 0.1  # λ in (F + λI)
+    backtrack_coeff: float = 0.8
+    max_backtracks: int = 10
+    line_search: bool = True  # false: the natural policy gradient (NPG) step
+    fisher_subsample: int = 1  # Fisher-vector products on every k-th transition
+
+
+@dataclass
 class EvalConfig:
     interval: int = 10  # evaluate every k iterations (0: only at the end)
     episodes: int = 10  # deterministic episodes per evaluation, true env return
@@ -111,7 +123,8 @@ class TrainConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)  # for TRPO: the critic's optimizer
+    trpo: TRPOConfig = field(default_factory=TRPOConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
@@ -214,8 +227,17 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
              "false unless model.critic is true (there is no critic to share layers with)")
-    _require(cfg.algorithm != "a2c" or cfg.model.critic, "model.critic", cfg.model.critic,
-             "true: A2C needs a critic")
+    _require(cfg.algorithm not in ("a2c", "trpo") or cfg.model.critic, "model.critic", cfg.model.critic,
+             f"true: {cfg.algorithm} needs a critic")
+    _require(cfg.algorithm != "trpo" or not cfg.model.shared, "model.shared", cfg.model.shared,
+             "false for TRPO (the trust-region step must move the policy's parameters only)")
+    t = cfg.trpo
+    _require(t.max_kl > 0, "trpo.max_kl", t.max_kl, "a value > 0")
+    _require(t.damping >= 0, "trpo.damping", t.damping, "a value >= 0")
+    _require(0 < t.backtrack_coeff < 1, "trpo.backtrack_coeff", t.backtrack_coeff, "a value in (0, 1)")
+    for key, value in [("trpo.cg_iterations", t.cg_iterations), ("trpo.max_backtracks", t.max_backtracks),
+                       ("trpo.fisher_subsample", t.fisher_subsample)]:
+        _require(value >= 1, key, value, "an integer >= 1")
     needs_critic = cfg.estimator.name in ("n_step", "gae")
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")

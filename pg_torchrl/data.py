@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 
-__all__ = ["FinishedEpisodes", "minibatches"]
+__all__ = ["FinishedEpisodes", "Minibatches", "minibatches"]
 
 
 class FinishedEpisodes:
@@ -100,26 +100,43 @@ class FinishedEpisodes:
         return batch
 
 
-def minibatches(batch: TensorDictBase, *, epochs: int, num_minibatches: int) -> Iterator[TensorDictBase]:
+class Minibatches:
     """``epochs × num_minibatches`` minibatches of a flat batch, each epoch a pass without replacement
-    through a ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)``. One epoch and one
-    minibatch yields the batch itself. A batch of fewer transitions than ``num_minibatches`` (possible when
-    only finished episodes are kept) is split into single transitions."""
-    batch = batch.reshape(-1)
-    n = batch.batch_size.numel()
-    if n == 0:
-        raise ValueError("minibatches of an empty batch")
-    num_minibatches = min(num_minibatches, n)
-    if epochs == 1 and num_minibatches == 1:
-        yield batch
-        return
-    size = n // num_minibatches
-    rb = ReplayBuffer(
-        storage=LazyTensorStorage(n, device=batch.device or "cpu"),
-        sampler=SamplerWithoutReplacement(drop_last=True),
-        batch_size=size,
-    )
-    rb.extend(batch)
-    for _ in range(epochs):
-        for _ in range(num_minibatches):
-            yield rb.sample()
+    through one ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)`` kept across updates (it is
+    emptied and refilled, not rebuilt, while the batch size stays the same). One epoch and one minibatch
+    yields the batch itself. A batch of fewer transitions than ``num_minibatches`` (possible when only
+    finished episodes are kept) is split into single transitions."""
+
+    def __init__(self, *, epochs: int, num_minibatches: int):
+        self.epochs, self.num_minibatches = epochs, num_minibatches
+        self._rb: ReplayBuffer | None = None
+        self._shape: tuple[int, int] | None = None
+
+    def __call__(self, batch: TensorDictBase) -> Iterator[TensorDictBase]:
+        batch = batch.reshape(-1)
+        n = batch.batch_size.numel()
+        if n == 0:
+            raise ValueError("minibatches of an empty batch")
+        num = min(self.num_minibatches, n)
+        if self.epochs == 1 and num == 1:
+            yield batch
+            return
+        size = n // num
+        if self._rb is None or self._shape != (n, size):
+            self._rb = ReplayBuffer(
+                storage=LazyTensorStorage(n, device=batch.device or "cpu"),
+                sampler=SamplerWithoutReplacement(drop_last=True),
+                batch_size=size,
+            )
+            self._shape = (n, size)
+        else:
+            self._rb.empty()
+        self._rb.extend(batch)
+        for _ in range(self.epochs):
+            for _ in range(num):
+                yield self._rb.sample()
+
+
+def minibatches(batch: TensorDictBase, *, epochs: int, num_minibatches: int) -> Iterator[TensorDictBase]:
+    """One-off :class:`Minibatches` (builds a new buffer each call)."""
+    yield from Minibatches(epochs=epochs, num_minibatches=num_minibatches)(batch)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
@@ -21,10 +21,11 @@ from torchrl.objectives.value import GAE, ValueEstimatorBase
 
 from pg_torchrl._io import atomic_write
 from pg_torchrl.config import TrainConfig, to_dict
-from pg_torchrl.data import FinishedEpisodes, minibatches
+from pg_torchrl.data import FinishedEpisodes, Minibatches
 from pg_torchrl.envs import fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic
-from pg_torchrl.objectives import A2CLoss, ReinforceLoss
+from pg_torchrl.objectives import A2CLoss, ReinforceLoss, TRPOLoss
+from pg_torchrl.optim import trust_region_step
 from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "PolicyGradientUpdater",
     "ReinforceUpdater",
     "A2CUpdater",
+    "TRPOUpdater",
     "NonFiniteLossError",
     "evaluate",
     "make_estimator",
@@ -108,19 +110,27 @@ class Updater:
         self.optimizer.load_state_dict(state["optimizer"])
 
 
-def make_optimizer(cfg: TrainConfig, actor, critic) -> tuple[torch.optim.Optimizer, list[torch.nn.Parameter]]:
-    """Adam or RMSprop with one parameter group per network: the actor at ``optim.lr``, the critic at
-    ``optim.critic_lr`` (α_actor, α_critic). Layers shared by both train at the actor's rate."""
+def network_groups(cfg: TrainConfig, actor, critic) -> list[tuple[list[torch.nn.Parameter], float]]:
+    """One parameter group per network: the actor at ``optim.lr``, the critic at ``optim.critic_lr``
+    (α_actor, α_critic). Layers shared by both train at the actor's rate."""
     actor_params = list(actor.parameters())
-    groups = [{"params": actor_params, "lr": cfg.optim.lr}]
+    groups = [(actor_params, cfg.optim.lr)]
     if critic is not None:
         seen = {id(p) for p in actor_params}
-        critic_only = [p for p in critic.parameters() if id(p) not in seen]
-        groups.append({"params": critic_only, "lr": cfg.optim.critic_lr or cfg.optim.lr})
-    params = [p for g in groups for p in g["params"]]
+        groups.append(([p for p in critic.parameters() if id(p) not in seen], cfg.optim.critic_lr or cfg.optim.lr))
+    return groups
+
+
+def make_optimizer(
+    cfg: TrainConfig, groups: list[tuple[list[torch.nn.Parameter], float]]
+) -> tuple[torch.optim.Optimizer, list[torch.nn.Parameter]]:
+    """``optim.name`` (Adam or RMSprop, with ``optim.eps``) over ``(parameters, learning rate)`` groups;
+    also returns the flat parameter list (for gradient clipping)."""
+    param_groups = [{"params": params, "lr": lr} for params, lr in groups]
+    params = [p for params, _ in groups for p in params]
     if cfg.optim.name == "rmsprop":
-        return torch.optim.RMSprop(groups, alpha=cfg.optim.rmsprop_alpha, eps=cfg.optim.eps), params
-    return torch.optim.Adam(groups, eps=cfg.optim.eps), params
+        return torch.optim.RMSprop(param_groups, alpha=cfg.optim.rmsprop_alpha, eps=cfg.optim.eps), params
+    return torch.optim.Adam(param_groups, eps=cfg.optim.eps), params
 
 
 class PolicyGradientUpdater(Updater):
@@ -146,8 +156,9 @@ class PolicyGradientUpdater(Updater):
         )
         self.loss.make_value_estimator(estimator)
         self.estimator = estimator
-        self.optimizer, self.params = make_optimizer(cfg, actor, critic)
+        self.optimizer, self.params = make_optimizer(cfg, network_groups(cfg, actor, critic))
         self.episodes = FinishedEpisodes() if critic is None else None
+        self.minibatches = Minibatches(epochs=cfg.optim.epochs, num_minibatches=cfg.optim.num_minibatches)
 
     def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
         if self.episodes is not None:
@@ -158,7 +169,7 @@ class PolicyGradientUpdater(Updater):
         logs: dict[str, float] = {"train/transitions": float(n)}
         if n == 0:
             return logs  # no episode has finished yet: nothing unbiased to train on
-        for mb in minibatches(flat, epochs=self.cfg.optim.epochs, num_minibatches=self.cfg.optim.num_minibatches):
+        for mb in self.minibatches(flat):
             out = self.loss(mb)
             logs["train/grad_norm"] = gradient_step(out, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
         logs.update({f"train/{k}": float(v.detach()) for k, v in out.items()})
@@ -182,7 +193,52 @@ class A2CUpdater(PolicyGradientUpdater):
     loss_class = A2CLoss
 
 
-UPDATERS = {"reinforce": ReinforceUpdater, "a2c": A2CUpdater}
+class TRPOUpdater(Updater):
+    """TRPO: estimate advantages once, take one trust-region step on the actor
+    (:func:`~pg_torchrl.optim.trust_region_step` on :class:`~pg_torchrl.objectives.TRPOLoss`'s surrogate
+    and mean KL), then fit the critic with its own optimizer for ``optim.epochs × optim.num_minibatches``
+    minibatches of the value targets, as the references do."""
+
+    def __init__(self, cfg: TrainConfig, actor, critic, estimator: ValueEstimatorBase):
+        self.cfg = cfg
+        self.loss = TRPOLoss(actor, critic, critic_coeff=cfg.loss.critic_coeff,
+                             loss_critic_type=cfg.loss.loss_critic_type)
+        self.loss.make_value_estimator(estimator)
+        self.estimator = estimator
+        self.actor_params = [p for p in actor.parameters() if p.requires_grad]
+        self.optimizer, self.params = make_optimizer(
+            cfg, [(list(critic.parameters()), cfg.optim.critic_lr or cfg.optim.lr)])
+        self.minibatches = Minibatches(epochs=cfg.optim.epochs, num_minibatches=cfg.optim.num_minibatches)
+
+    def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
+        t = self.cfg.trpo
+        self.estimator(batch)
+        flat = batch.reshape(-1)
+        fisher = flat[:: t.fisher_subsample]
+        try:
+            res = trust_region_step(
+                self.actor_params,
+                lambda: self.loss.surrogate_loss(flat),
+                lambda: self.loss.mean_kl(flat),
+                fisher_kl_fn=(lambda: self.loss.mean_kl(fisher)) if t.fisher_subsample > 1 else None,
+                max_kl=t.max_kl, cg_iterations=t.cg_iterations, cg_residual_tol=t.cg_residual_tol,
+                damping=t.damping, backtrack_coeff=t.backtrack_coeff, max_backtracks=t.max_backtracks,
+                line_search=t.line_search,
+            )
+        except FloatingPointError as err:
+            raise NonFiniteLossError(f"loss_objective: {err} at iteration {iteration}") from None
+        logs = {"trpo/accepted": float(res.accepted), "trpo/backtracks": float(res.backtracks),
+                "trpo/kl": res.kl, "trpo/improvement": res.improvement,
+                "trpo/improvement_ratio": res.improvement_ratio, "trpo/cg_residual": res.cg_residual}
+        for mb in self.minibatches(flat):
+            critic_loss = TensorDict({"loss_critic": self.loss.critic_loss(mb)}, [])
+            logs["train/critic_grad_norm"] = gradient_step(
+                critic_loss, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
+        logs["train/loss_critic"] = float(critic_loss["loss_critic"].detach())
+        return logs
+
+
+UPDATERS = {"reinforce": ReinforceUpdater, "a2c": A2CUpdater, "trpo": TRPOUpdater}
 
 
 @torch.no_grad()

@@ -6,7 +6,7 @@ from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
-from pg_torchrl.data import FinishedEpisodes, minibatches
+from pg_torchrl.data import FinishedEpisodes, Minibatches, minibatches
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.value import RewardToGoEstimator
 
@@ -207,3 +207,13 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     torch.testing.assert_close(data["advantage"].squeeze(-1), data["observation"][:, 0])
     # 28 steps: episodes 3+6+2+5+3+6+2 = 27 finished steps, the first step of the next one carried over
     assert data.shape[0] == 27 and updater.episodes.carried_steps == 1
+
+
+def test_minibatches_reuse_one_buffer_across_updates():
+    mb = Minibatches(epochs=1, num_minibatches=2)
+    for k in range(3):
+        td = TensorDict({"i": torch.arange(8) + 100 * k}, [8])
+        seen = torch.cat([b["i"] for b in mb(td)])
+        assert sorted(seen.tolist()) == (torch.arange(8) + 100 * k).tolist()  # only this update's data
+        rb = mb._rb if k == 0 else rb
+        assert mb._rb is rb

@@ -2,5 +2,6 @@
 from pg_torchrl.objectives.a2c import A2CLoss
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.reinforce import ReinforceLoss
+from pg_torchrl.objectives.trpo import TRPOLoss
 
-__all__ = ["PolicyGradientLoss", "ReinforceLoss", "A2CLoss"]
+__all__ = ["PolicyGradientLoss", "ReinforceLoss", "A2CLoss", "TRPOLoss"]

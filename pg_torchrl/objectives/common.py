@@ -198,6 +198,12 @@ class PolicyGradientLoss(LossModule):
         log_prob = dist.log_prob(action)
         return log_prob.reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
 
+    def critic_loss(self, tensordict: TensorDictBase) -> Tensor:
+        """``critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` alone (for update rules that train the critic apart)."""
+        out = TensorDict({}, batch_size=[])
+        self._critic_terms(tensordict, out)
+        return out["loss_critic"]
+
     def _critic_terms(self, tensordict: TensorDictBase, out: TensorDictBase) -> None:
         """``loss_critic = critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)``; ``R`` is detached, so its gradient reaches
         only the critic. Adds the explained variance ``1 − Var[R − V]/Var[R]`` as a diagnostic."""
@@ -233,15 +239,21 @@ class PolicyGradientLoss(LossModule):
         if self.entropy_coeff > 0:
             out.set("loss_entropy", -self.entropy_coeff * entropy.mean())
 
-    def _score_function_terms(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """The vanilla policy-gradient terms: ``loss_objective = −mean(log π_θ(a|s)·Â)`` with ``Â``
-        constant, plus the critic and entropy terms. Works on a shallow copy: the input is not modified."""
+    def _batch_and_advantage(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
+        """A shallow copy of the batch (the input is never modified) and its constant advantage, both
+        restricted to the ``mask`` entries when the batch has one (estimated on the whole batch first)."""
         tensordict = tensordict.copy()
         advantage = self._advantage(tensordict)
         mask = tensordict.get(self.tensor_keys.mask, None)
-        if mask is not None:  # estimate on the whole batch, train on the marked entries
+        if mask is not None:
             mask = mask.reshape(tensordict.shape)
             tensordict, advantage = tensordict[mask], advantage[mask]
+        return tensordict, advantage
+
+    def _score_function_terms(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The vanilla policy-gradient terms: ``loss_objective = −mean(log π_θ(a|s)·Â)`` with ``Â``
+        constant, plus the critic and entropy terms. Works on a shallow copy: the input is not modified."""
+        tensordict, advantage = self._batch_and_advantage(tensordict)
         dist = self._dist(tensordict)
         log_prob = self._log_prob(tensordict, dist)
         out = TensorDict({"loss_objective": -(log_prob * advantage).mean()}, batch_size=[])
