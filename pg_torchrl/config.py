@@ -17,6 +17,7 @@ from omegaconf.errors import OmegaConfBaseException
 from pg_torchrl.envs import BACKENDS, check_env_id
 from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS
 from pg_torchrl.objectives.common import CRITIC_LOSSES
+from pg_torchrl.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
@@ -37,6 +38,8 @@ class EnvConfig:
     num_envs: int = 8  # envs stepped together by the collector
     backend: str = "vector"  # vector (one process, fastest here) | serial | parallel | gym (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
+    shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
+    shaping_scale: float = 1.0  # Φ = shaping_scale · potential; γ is the estimator's
 
 
 @dataclass
@@ -222,6 +225,10 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.loss.entropy_coeff >= 0, "loss.entropy_coeff", cfg.loss.entropy_coeff, "a value >= 0")
     _require(cfg.loss.critic_coeff >= 0, "loss.critic_coeff", cfg.loss.critic_coeff, "a value >= 0")
     _check_device(cfg.device)
+    _require(cfg.env.shaping in ("none", *POTENTIALS), "env.shaping", cfg.env.shaping,
+             f"one of {('none', *POTENTIALS)}")
+    _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
+             "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")

@@ -22,7 +22,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 from gymnasium.vector import AutoresetMode
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import Compose, EnvBase, ObservationNorm, TransformedEnv
+from torchrl.envs import Compose, EnvBase, ObservationNorm, Transform, TransformedEnv
 
 __all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id", "fit_obs_norm", "BACKENDS"]
 
@@ -194,12 +194,14 @@ def make_env(
     *,
     seed: int | None = None,
     obs_norm: ObservationNorm | None = None,
+    reward_shaping: Transform | None = None,
     backend: str = "vector",
     device: str | torch.device = "cpu",
 ) -> EnvBase:
-    """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with ``obs_norm``
-    when given (share one ``ObservationNorm``'s statistics between training and evaluation envs).
-    ``"episode_reward"`` is always the true, untransformed return.
+    """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with
+    ``reward_shaping`` (e.g. :class:`~pg_torchrl.shaping.PotentialShaping`, on raw observations) and then
+    ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
+    envs). ``"episode_reward"`` is always the true, unshaped return.
 
     ``backend`` (how the envs are batched; measured in ``benchmarks/a2c_fps.py``):
 
@@ -227,6 +229,8 @@ def make_env(
             batched = SerialEnv if backend == "serial" else ParallelEnv
             env = batched(num_envs, functools.partial(GymEnv, env_id, device=device, categorical_action_encoding=True))
         transforms = [StepCounter(), RewardSum()]
+    if reward_shaping is not None:  # after RewardSum: "episode_reward" stays the true return
+        transforms.append(reward_shaping)
     if obs_norm is not None:
         transforms.append(obs_norm)
     if transforms:

@@ -26,6 +26,7 @@ from pg_torchrl.envs import fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic
 from pg_torchrl.objectives import A2CLoss, ReinforceLoss, TRPOLoss
 from pg_torchrl.optim import trust_region_step
+from pg_torchrl.shaping import PotentialShaping, make_potential
 from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
 
 __all__ = [
@@ -308,8 +309,11 @@ class Trainer:
         self.run_dir = Path(run_dir) if run_dir is not None else Path(cfg.logger.run_dir) / name
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
+        shaping = None
+        if cfg.env.shaping != "none":  # the training reward only; evaluation reports the true return
+            shaping = PotentialShaping(make_potential(cfg.env.shaping, cfg.env.shaping_scale), gamma=cfg.estimator.gamma)
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
-                            backend=cfg.env.backend, device=cfg.device)
+                            reward_shaping=shaping, backend=cfg.env.backend, device=cfg.device)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
         self.eval_env = make_env(
             cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000, obs_norm=self.eval_obs_norm, device=cfg.device

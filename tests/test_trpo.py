@@ -123,3 +123,11 @@ def test_trpo_learns_cartpole(tmp_path):
         "collector.total_frames=61440", "eval.interval=0", "logger.checkpoint_interval=0", "logger.backend=none",
         "logger.progress=false", f"logger.run_dir={tmp_path}"])
     assert Trainer(cfg).train()["eval_return"] >= 300
+
+
+@pytest.mark.parametrize("name", ["trpo_pendulum.yaml", "trpo_mountaincar.yaml"])
+def test_continuous_and_shaped_configs_run(name, tmp_path):
+    cfg = load_config(CONFIGS / name, ["collector.total_frames=4096", "optim.epochs=1", "eval.episodes=2",
+                                       "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=run"])
+    summary = Trainer(cfg).train()
+    assert -2000 < summary["eval_return"] <= 0

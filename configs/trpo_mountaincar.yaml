@@ -1,0 +1,39 @@
+# TRPO on MountainCar-v0 with potential-based height shaping (pg_torchrl.shaping) and observation
+# normalization; evaluation reports the true, unshaped return. Not tuned yet: measured (seed 0) a
+# deterministic evaluation return of −159 after 100k frames; solving means ≥ −110.
+algorithm: trpo
+seed: 0
+env:
+  id: MountainCar-v0
+  num_envs: 8
+  normalize_obs: true
+  shaping: height
+  shaping_scale: 30.0
+collector:
+  frames_per_batch: 2048
+  total_frames: 200704
+estimator:
+  name: gae
+  gamma: 0.99
+  lmbda: 0.98
+  normalize_advantage: true
+model:
+  hidden_sizes: [64, 64]
+  activation: tanh
+  critic: true
+trpo:
+  max_kl: 0.01
+  cg_iterations: 15
+  damping: 0.1
+optim:
+  lr: 1.0e-3
+  critic_lr: 1.0e-3
+  epochs: 10
+  num_minibatches: 16
+  max_grad_norm: null
+eval:
+  interval: 7
+  episodes: 10
+logger:
+  backend: csv
+  checkpoint_interval: 10
