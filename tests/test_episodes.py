@@ -211,9 +211,10 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
 
 def test_minibatches_reuse_one_buffer_across_updates():
     mb = Minibatches(epochs=1, num_minibatches=2)
+    buffers = []
     for k in range(3):
         td = TensorDict({"i": torch.arange(8) + 100 * k}, [8])
         seen = torch.cat([b["i"] for b in mb(td)])
         assert sorted(seen.tolist()) == (torch.arange(8) + 100 * k).tolist()  # only this update's data
-        rb = mb._rb if k == 0 else rb
-        assert mb._rb is rb
+        buffers.append(mb._rb)
+    assert buffers[0] is buffers[1] is buffers[2]
