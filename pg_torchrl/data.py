@@ -126,15 +126,16 @@ class Minibatches:
             self._rb = ReplayBuffer(
                 storage=LazyTensorStorage(n, device=batch.device or "cpu"),
                 sampler=SamplerWithoutReplacement(drop_last=True),
-                batch_size=size,
+                batch_size=n,
             )
             self._shape = (n, size)
         else:
             self._rb.empty()
         self._rb.extend(batch)
         for _ in range(self.epochs):
-            for _ in range(num):
-                yield self._rb.sample()
+            epoch = self._rb.sample()  # the whole batch in a random order: one pass without replacement
+            for i in range(num):  # slicing it is much cheaper than one buffer sample per minibatch
+                yield epoch[i * size : (i + 1) * size]
 
 
 def minibatches(batch: TensorDictBase, *, epochs: int, num_minibatches: int) -> Iterator[TensorDictBase]:

@@ -201,10 +201,10 @@ class PolicyGradientLoss(LossModule):
     def critic_loss(self, tensordict: TensorDictBase) -> Tensor:
         """``critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` alone (for update rules that train the critic apart)."""
         out = TensorDict({}, batch_size=[])
-        self._critic_terms(tensordict, out)
+        self._critic_terms(tensordict, out, diagnostics=False)
         return out["loss_critic"]
 
-    def _critic_terms(self, tensordict: TensorDictBase, out: TensorDictBase) -> None:
+    def _critic_terms(self, tensordict: TensorDictBase, out: TensorDictBase, *, diagnostics: bool = True) -> None:
         """``loss_critic = critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)``; ``R`` is detached, so its gradient reaches
         only the critic. Adds the explained variance ``1 − Var[R − V]/Var[R]`` as a diagnostic."""
         if self.critic_network is None:
@@ -225,6 +225,8 @@ class PolicyGradientLoss(LossModule):
                 f"{self.tensor_keys.value_target!r} has shape {list(target.shape)}"
             )
         out.set("loss_critic", self.critic_coeff * critic_distance(value, target, self.loss_critic_type).mean())
+        if not diagnostics:
+            return
         with torch.no_grad():
             var = target.var(correction=0)
             out.set("explained_variance", 1 - (target - value).var(correction=0) / var.clamp_min(1e-8))
