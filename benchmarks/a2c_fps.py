@@ -63,7 +63,8 @@ def sb3_steps_to(threshold: float, frames: int, seed: int, every: int = 10_000) 
 
     model = sb3_model(seed)
     eval_env = make_vec_env("CartPole-v1", n_envs=1, seed=seed + 10_000)
-    cb = EvalCallback(eval_env, eval_freq=every // 8, n_eval_episodes=10, deterministic=True, verbose=0)
+    cb = EvalCallback(eval_env, eval_freq=every // 8, n_eval_episodes=10, deterministic=True, verbose=0,
+                      log_path=tempfile.mkdtemp())  # SB3 records evaluations only with a log_path
     model.learn(total_timesteps=frames, callback=cb)
     for steps, returns in zip(cb.evaluations_timesteps, cb.evaluations_results):
         if np.mean(returns) >= threshold:

@@ -101,7 +101,8 @@ def sb3_mountaincar_steps(seed: int, frames: int, every: int = 10_240) -> tuple[
     model = sb3_trpo("MountainCar-v0", 2, 1024, seed, normalize=True, n_critic_updates=20)
     eval_env = VecNormalize(make_vec_env("MountainCar-v0", n_envs=1, seed=seed + 10_000), training=False,
                             norm_reward=False)
-    cb = EvalCallback(eval_env, eval_freq=every // 2, n_eval_episodes=10, deterministic=True, verbose=0)
+    cb = EvalCallback(eval_env, eval_freq=every // 2, n_eval_episodes=10, deterministic=True, verbose=0,
+                      log_path=tempfile.mkdtemp())  # SB3 records evaluations only with a log_path
     model.learn(total_timesteps=frames, callback=cb)
     means = [float(np.mean(r)) for r in cb.evaluations_results]
     first = next((int(s) for s, m in zip(cb.evaluations_timesteps, means) if m >= -110), None)
