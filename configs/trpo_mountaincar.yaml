@@ -1,6 +1,7 @@
 # TRPO on MountainCar-v0 with potential-based height shaping (pg_torchrl.shaping) and observation
-# normalization; evaluation reports the true, unshaped return. Not tuned yet: measured (seed 0) a
-# deterministic evaluation return of −159 after 100k frames; solving means ≥ −110.
+# normalization; evaluation reports the true, unshaped return. Not tuned yet, and not reliably solving
+# (≥ −110): within 100k frames no seed of 0–2 (benchmarks/trpo_bench.py --part mountaincar), within 307k
+# one seed of 4 (tutorials/03_trpo_mountaincar.py). sb3-contrib with RL Zoo's settings solves it in ~50–80k.
 algorithm: trpo
 seed: 0
 env:

@@ -2,9 +2,10 @@
 
     r'ₜ = rₜ + γ Φ(s'ₜ) − Φ(sₜ)                     (Ng, Harada & Russell 1999)
 
-Along an episode the shaping terms telescope: Σₜ γᵗ r'ₜ = Σₜ γᵗ rₜ + γᵀ Φ(s_T) − Φ(s₀), so with Φ := 0 at
-terminal states (``zero_at_termination``, the default) every policy's return changes by −Φ(s₀), a
-constant of the start state, and the optimal policy is unchanged. Only the training reward is shaped:
+Along an episode the shaping terms telescope: Σₜ γᵗ r'ₜ = Σₜ γᵗ rₜ + γᵀ Φ(s_T) − Φ(s₀). With Φ := 0 at
+terminal states (``zero_at_termination``, the default) an episode that terminates changes its return by
+−Φ(s₀), a constant of the start state, so the optimal policy is unchanged; an episode cut by the time
+limit keeps the γᵀ Φ(s_T) term (the task goes on past the cut, and a critic bootstraps there). Only the training reward is shaped:
 ``"episode_reward"`` (written by :class:`~pg_torchrl.envs.VectorGymEnv` before any transform) and the
 evaluation env keep the true return.
 

@@ -53,3 +53,25 @@ def test_tutorial_02_a2c_n_step_tiny(tmp_path):
     assert "| n | final eval return, mean ± std over seeds |" in out
     for n in ("1", "5", "20", "∞"):  # one learning-table row per n: "| 5 | 47.2 ± 9.3 | …"
         assert re.search(rf"^\| {n} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE), n
+
+
+def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
+    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tutorials" / "03_trpo_mountaincar.py")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
+    out = proc.stdout
+    for png in ("trpo_mountaincar.png", "trpo_mountaincar_train.png"):
+        assert (tmp_path / png).is_file(), png
+    # the telescoping check on a terminated and a truncated episode, the trust-region table and the
+    # comparison table (one row per algorithm) were printed
+    assert "| policy | steps T | terminated | true Σγᵗrₜ |" in out
+    assert re.search(r"^\| pump \| \d+ \| True \|", out, re.MULTILINE)
+    assert re.search(r"^\| random \| 200 \| False \|", out, re.MULTILINE)
+    assert "| δ | damping λ | line search | accepted | backtracks k |" in out
+    assert out.count("| 0.001 | True | True |") == 2  # the small-damping rows with the line search
+    assert "| algorithm | final eval return, mean ± std over seeds |" in out
+    for algo in ("TRPO", "A2C", "REINFORCE"):  # "| TRPO | -170.7 ± 19.3 | …"
+        assert re.search(rf"^\| {algo} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE), algo

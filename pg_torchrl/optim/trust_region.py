@@ -6,7 +6,9 @@ Key equations (the seed's TRPO section):
     (2) D̄_KL(θ_old + Δ) ≈ ½ Δᵀ F Δ,   F = ∇²_θ D̄_KL at θ_old (the Fisher matrix)
     (3) the natural-gradient direction x = F⁻¹ g, g = ∇_θ L, solved by conjugate gradient with
         Fisher-vector products F v = ∇_θ (∇_θ D̄_KL · v) (double backprop; F is never formed)
-    (4) the full step Δ = √(2δ / xᵀFx) · x puts ½ΔᵀFΔ exactly on the trust-region boundary
+    (4) the full step Δ = √(2δ / xᵀ(F + λI)x) · x puts the damped quadratic model ½Δᵀ(F + λI)Δ exactly on
+        the trust-region boundary (λ is the damping of the solve, as in the references; with λ > 0 the
+        exact KL of the full step is below δ, the line search checks it anyway)
     (5) backtracking: θ = θ_old + βᵏ Δ for k = 0, 1, ..., accepting the first candidate with
         D̄_KL ≤ δ and L(θ) − L(θ_old) > 0; if none is accepted, θ_old is restored exactly.
 
