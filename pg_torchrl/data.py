@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 
-__all__ = ["FinishedEpisodes", "Minibatches", "minibatches"]
+__all__ = ["FinishedEpisodes", "Minibatches"]
 
 
 class FinishedEpisodes:
@@ -137,7 +137,3 @@ class Minibatches:
             for i in range(num):  # slicing it is much cheaper than one buffer sample per minibatch
                 yield epoch[i * size : (i + 1) * size]
 
-
-def minibatches(batch: TensorDictBase, *, epochs: int, num_minibatches: int) -> Iterator[TensorDictBase]:
-    """One-off :class:`Minibatches` (builds a new buffer each call)."""
-    yield from Minibatches(epochs=epochs, num_minibatches=num_minibatches)(batch)

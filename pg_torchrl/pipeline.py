@@ -166,7 +166,11 @@ class PolicyGradientUpdater(Updater):
         if self.episodes is not None:
             batch = self.episodes(batch)
         self.estimator(batch)
-        flat = batch[batch.get("mask")] if self.episodes is not None else batch.reshape(-1)
+        if self.episodes is not None:  # the finished transitions; the mask has done its work
+            mask_key = self.episodes.mask_key
+            flat = batch[batch.get(mask_key)].exclude(mask_key)
+        else:
+            flat = batch.reshape(-1)
         n = flat.batch_size.numel()  # (TensorDict.numel() is 1 for an empty batch)
         logs: dict[str, float] = {"train/transitions": float(n)}
         if n == 0:

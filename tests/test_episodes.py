@@ -6,7 +6,7 @@ from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
-from pg_torchrl.data import FinishedEpisodes, Minibatches, minibatches
+from pg_torchrl.data import FinishedEpisodes, Minibatches
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.value import RewardToGoEstimator
 
@@ -127,11 +127,11 @@ def test_with_a_critic_the_cut_bootstraps_instead():
 
 def test_minibatches_cover_the_batch_without_replacement():
     td = TensorDict({"i": torch.arange(12)}, [12])
-    seen = [mb["i"] for mb in minibatches(td, epochs=2, num_minibatches=3)]
+    seen = [mb["i"] for mb in Minibatches(epochs=2, num_minibatches=3)(td)]
     assert len(seen) == 6 and all(s.numel() == 4 for s in seen)
     for epoch in (seen[:3], seen[3:]):
         assert sorted(torch.cat(epoch).tolist()) == list(range(12))
-    (only,) = list(minibatches(td, epochs=1, num_minibatches=1))
+    (only,) = list(Minibatches(epochs=1, num_minibatches=1)(td))
     assert torch.equal(only["i"], td["i"])
 
 
