@@ -1,7 +1,8 @@
 """Policy-gradient losses as TorchRL ``LossModule`` subclasses."""
 from pg_torchrl.objectives.a2c import A2CLoss
 from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.ppo import PPOClipLoss
 from pg_torchrl.objectives.reinforce import ReinforceLoss
 from pg_torchrl.objectives.trpo import TRPOLoss
 
-__all__ = ["PolicyGradientLoss", "ReinforceLoss", "A2CLoss", "TRPOLoss"]
+__all__ = ["PolicyGradientLoss", "ReinforceLoss", "A2CLoss", "TRPOLoss", "PPOClipLoss"]

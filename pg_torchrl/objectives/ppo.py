@@ -1,0 +1,173 @@
+"""PPO-clip: the clipped surrogate, the value loss and the entropy bonus (the seed's PPO section).
+
+Key equations (numbered as referenced below):
+
+    (1) rₜ(θ) = πθ(aₜ|sₜ) / π_old(aₜ|sₜ) = exp(log πθ(aₜ|sₜ) − log π_old(aₜ|sₜ))       rₜ(θ_old) = 1
+    (2) L^CLIP(θ) = (1/N) Σₜ min(rₜ(θ) Aₜ, clip(rₜ(θ), 1 − ε, 1 + ε) Aₜ)
+    (3) L^VF(φ) = c₁ (1/N) Σₜ ℓ(V_φ(sₜ), Rₜ)                                   ℓ = (V − R)² by default
+    (3') with value clipping (radius ε_V, V_old the value the estimator stored):
+         L^VF(φ) = c₁ (1/N) Σₜ max(ℓ(V_φ(sₜ), Rₜ), ℓ(V_old + clip(V_φ(sₜ) − V_old, −ε_V, ε_V), Rₜ))
+    (4) L^H(θ) = −c₂ (1/N) Σₜ H[πθ(·|sₜ)]
+    (5) KL(π_old ‖ πθ) ≈ (1/N) Σₜ [(rₜ − 1) − log rₜ]                         the k3 estimator (≥ 0,
+        unbiased for aₜ ~ π_old); the quantity ``target_kl`` early stopping watches
+    (6) Âₜ = (Aₜ − mean A) / std A over the minibatch                          optional normalization
+
+The seed maximizes L^CLIP − L^VF + L^H; as a loss to minimize, ``loss_objective = −L^CLIP``,
+``loss_critic = L^VF``, ``loss_entropy = L^H``.
+
+Where min(·) takes the clipped term, its gradient in θ is zero: for Aₜ > 0 once rₜ > 1 + ε, for Aₜ < 0
+once rₜ < 1 − ε — the objective gains nothing from moving the ratio further out. Inside [1 − ε, 1 + ε],
+and on the side where moving makes things worse, the gradient is the unclipped ∇rₜ Aₜ.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from torch import Tensor
+
+from pg_torchrl.objectives.common import PolicyGradientLoss, critic_distance
+
+__all__ = ["PPOClipLoss", "normalize_minibatch_advantage"]
+
+
+def normalize_minibatch_advantage(advantage: Tensor, eps: float = 1e-8) -> Tensor:
+    """``(A − mean A) / max(std A, eps)`` (eq. 6) with the unbiased std, as Stable-Baselines3 and TorchRL
+    normalize; a minibatch of one transition is returned unchanged."""
+    if advantage.numel() < 2:
+        return advantage
+    return (advantage - advantage.mean()) / advantage.std().clamp_min(eps)
+
+
+class PPOClipLoss(PolicyGradientLoss):
+    """PPO-clip loss: ``loss_objective`` (−eq. 2), ``loss_critic`` (eq. 3 / 3'), ``loss_entropy`` (eq. 4).
+
+    Args:
+        actor_network: a ``ProbabilisticActor`` (discrete or continuous) whose collector stored
+            ``"action_log_prob"`` (``return_log_prob=True``): π_old is read from it, no old network.
+        critic_network: ``V_φ`` writing ``"state_value"``; optional (without one, the advantages must come
+            from a critic-free estimator and there is no ``loss_critic``).
+
+    Keyword Args:
+        clip_epsilon: ε of eq. (2) (default 0.2). A float attribute: anneal it by assigning.
+        entropy_coeff: c₂ (default 0.0, RL Zoo's CartPole value; SB3's default too).
+        critic_coeff: c₁ (default 0.5, SB3's ``vf_coef``).
+        loss_critic_type: ``"l2"`` (default), ``"smooth_l1"`` or ``"l1"``.
+        clip_value: ε_V of eq. (3'), or None (default) for the unclipped value loss. Needs the values the
+            estimator stored under ``"state_value"`` when it ran (our estimators and TorchRL's GAE do).
+        normalize_advantage: standardize the advantage over each input (eq. 6) — with minibatches, per
+            minibatch, as SB3 does. Default False.
+
+    Returns a TensorDict of the ``loss_*`` terms and detached diagnostics: ``clip_fraction`` (share of
+    transitions with |rₜ − 1| > ε), ``kl_approx`` (eq. 5), ``ratio_mean``, ``ratio_max``, ``entropy``,
+    ``explained_variance`` and, with ``clip_value``, ``value_clip_fraction``.
+
+    Compared with :class:`torchrl.objectives.ClipPPOLoss` (``tests/test_ppo.py`` checks the parity): the
+    loss terms and their gradients are the same for the same inputs and settings; the defaults differ
+    (``loss_critic_type`` l2 here, smooth_l1 there; ``critic_coeff`` 0.5 vs 1.0; entropy off vs on) to
+    match the PPO paper and SB3; TorchRL's ``kl_approx`` is the k1 estimate mean(log π_old − log πθ),
+    which can be negative — ours is k3 (eq. 5), the one SB3's ``target_kl`` reads; and each
+    ``loss_*`` is a scalar mean over the transitions here, as in the other losses of this package.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import ProbabilisticActor, ValueOperator
+        >>> actor = ProbabilisticActor(TensorDictModule(torch.nn.Linear(4, 2), ["observation"], ["logits"]),
+        ...     in_keys=["logits"], distribution_class=torch.distributions.Categorical, return_log_prob=True)
+        >>> critic = ValueOperator(torch.nn.Linear(4, 1), in_keys=["observation"])
+        >>> loss = PPOClipLoss(actor, critic, clip_epsilon=0.2)
+        >>> with torch.no_grad():  # as a collector does: stores action, logits, log-prob
+        ...     td = actor(TensorDict({"observation": torch.randn(5, 4)}, [5]))
+        >>> _ = td.update({"advantage": torch.randn(5, 1), "value_target": torch.randn(5, 1)})
+        >>> out = loss(td)
+        >>> float(out["kl_approx"])  # rₜ = 1 at θ_old
+        0.0
+    """
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        critic_network: TensorDictModuleBase | None = None,
+        *,
+        clip_epsilon: float = 0.2,
+        entropy_coeff: float = 0.0,
+        critic_coeff: float = 0.5,
+        loss_critic_type: str = "l2",
+        clip_value: float | None = None,
+        normalize_advantage: bool = False,
+    ):
+        super().__init__(actor_network, critic_network, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
+                         loss_critic_type=loss_critic_type)
+        if not 0 < clip_epsilon < 1:
+            raise ValueError(f"clip_epsilon must be in (0, 1), got {clip_epsilon}")
+        if clip_value is not None and not clip_value > 0:
+            raise ValueError(f"clip_value must be > 0 or None, got {clip_value}")
+        if clip_value is not None and critic_network is None:
+            raise ValueError("clip_value clips the critic's loss, but no critic_network was given")
+        self.clip_epsilon = float(clip_epsilon)
+        self.clip_value = None if clip_value is None else float(clip_value)
+        self.normalize_advantage = bool(normalize_advantage)
+
+    def _old_log_prob(self, td: TensorDictBase) -> Tensor:
+        old = td.get(self.tensor_keys.sample_log_prob, None)
+        if old is None:
+            raise KeyError(
+                f"PPOClipLoss needs the behaviour policy's log-probabilities {self.tensor_keys.sample_log_prob!r} "
+                "(the actor writes them with return_log_prob=True)"
+            )
+        if old.requires_grad:
+            raise RuntimeError(f"the stored {self.tensor_keys.sample_log_prob!r} requires grad; detach it")
+        return old.reshape(*td.batch_size, -1).sum(-1, keepdim=True)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        td, advantage = self._batch_and_advantage(tensordict)
+        if self.normalize_advantage:
+            advantage = normalize_minibatch_advantage(advantage)  # eq. (6)
+        dist = self._dist(td)
+        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td)
+        ratio = log_ratio.exp()  # eq. (1)
+        eps = self.clip_epsilon
+        surrogate = torch.minimum(ratio * advantage, ratio.clamp(1 - eps, 1 + eps) * advantage)  # eq. (2)
+        out = TensorDict({"loss_objective": -surrogate.mean()}, batch_size=[])
+        with torch.no_grad():
+            out.set("clip_fraction", ((ratio - 1).abs() > eps).float().mean())
+            out.set("kl_approx", ((ratio - 1) - log_ratio).mean())  # eq. (5)
+            out.set("ratio_mean", ratio.mean())
+            out.set("ratio_max", ratio.max())
+        if self.clip_value is None:
+            self._critic_terms(td, out)  # eq. (3)
+        else:
+            self._clipped_critic_terms(td, out)  # eq. (3')
+        self._entropy_terms(dist, td, out)  # eq. (4)
+        return out
+
+    def _clipped_critic_terms(self, td: TensorDictBase, out: TensorDictBase) -> None:
+        """Eq. (3'): the larger (more pessimistic) of the plain and the clipped value loss per transition."""
+        key = self.tensor_keys.value
+        old = td.get(key, None)
+        if old is None:
+            raise KeyError(
+                f"clip_value needs the values stored when the advantages were estimated ({key!r}); the input "
+                "has none. Our estimators and TorchRL's GAE write them when they run with a value_network."
+            )
+        target = td.get(self.tensor_keys.value_target, None)
+        if target is None:
+            raise KeyError(f"PPOClipLoss: the input has no {self.tensor_keys.value_target!r} entry")
+        target, old = target.detach(), old.detach()
+        value = self.critic_network(td.select(*self.critic_network.in_keys, strict=False)).get(key)
+        if value.shape != target.shape or old.shape != target.shape:
+            raise ValueError(
+                f"the critic's {key!r} has shape {list(value.shape)}, the stored one {list(old.shape)} and "
+                f"{self.tensor_keys.value_target!r} {list(target.shape)}: they must agree"
+            )
+        delta = value - old
+        clipped = old + delta.clamp(-self.clip_value, self.clip_value)
+        loss = torch.maximum(critic_distance(value, target, self.loss_critic_type),
+                             critic_distance(clipped, target, self.loss_critic_type))
+        out.set("loss_critic", self.critic_coeff * loss.mean())
+        with torch.no_grad():
+            out.set("value_clip_fraction", (delta.abs() > self.clip_value).float().mean())
+            out.set("explained_variance",
+                    1 - (target - value).var(correction=0) / target.var(correction=0).clamp_min(1e-8))
