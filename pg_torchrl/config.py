@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.envs import BACKENDS, check_env_id
-from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS
+from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, INITS
 from pg_torchrl.objectives.common import CRITIC_LOSSES
 from pg_torchrl.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
@@ -23,7 +23,7 @@ from pg_torchrl.value.functional import WINDOWS
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
            "config_differences"]
 
-ALGORITHMS = ("reinforce", "a2c", "trpo")
+ALGORITHMS = ("reinforce", "a2c", "trpo", "ppo")
 ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
 LOGGERS = ("csv", "tensorboard", "none")
 
@@ -66,6 +66,7 @@ class ModelConfig:
     shared: bool = False  # actor and critic share the hidden layers (needs critic)
     continuous_distribution: str = "tanh_normal"  # tanh_normal | normal (Box actions)
     init_log_std: float = 0.0
+    init: str = "default"  # default (PyTorch's) | orthogonal (gain √2 hidden, 0.01 policy out, 1 value out)
 
 
 @dataclass
@@ -100,6 +101,17 @@ class TRPOConfig:
 
 
 @dataclass
+class PPOConfig:
+    clip_epsilon: float = 0.2  # ε of the clipped surrogate
+    clip_value: Optional[float] = None  # ε_V of the clipped value loss (None: unclipped)
+    normalize_advantage: bool = True  # standardize advantages per minibatch (SB3's default)
+    target_kl: Optional[float] = None  # stop a batch's epochs once the KL estimate exceeds 1.5 · target_kl
+    anneal_lr: bool = False  # learning rates × (1 − frames / total_frames)
+    anneal_clip: bool = False  # ε × (1 − frames / total_frames)
+    recompute_advantage: bool = False  # re-estimate advantages before every epoch (default: once per batch)
+
+
+@dataclass
 class EvalConfig:
     interval: int = 10  # evaluate every k iterations (0: only at the end)
     episodes: int = 10  # deterministic episodes per evaluation, true env return
@@ -128,6 +140,7 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)  # for TRPO: the critic's optimizer
     trpo: TRPOConfig = field(default_factory=TRPOConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
@@ -191,6 +204,7 @@ def validate(cfg: TrainConfig) -> None:
              f"one of {tuple(ACTIVATIONS)}")
     _require(cfg.model.continuous_distribution in CONTINUOUS_DISTRIBUTIONS, "model.continuous_distribution",
              cfg.model.continuous_distribution, f"one of {CONTINUOUS_DISTRIBUTIONS}")
+    _require(cfg.model.init in INITS, "model.init", cfg.model.init, f"one of {INITS}")
     _require(cfg.loss.loss_critic_type in CRITIC_LOSSES, "loss.loss_critic_type",
              cfg.loss.loss_critic_type, f"one of {CRITIC_LOSSES}")
     _require(0.0 <= cfg.estimator.gamma <= 1.0, "estimator.gamma", cfg.estimator.gamma, "a value in [0, 1]")
@@ -234,7 +248,7 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
              "false unless model.critic is true (there is no critic to share layers with)")
-    _require(cfg.algorithm not in ("a2c", "trpo") or cfg.model.critic, "model.critic", cfg.model.critic,
+    _require(cfg.algorithm not in ("a2c", "trpo", "ppo") or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: {cfg.algorithm} needs a critic")
     _require(cfg.algorithm != "trpo" or not cfg.model.shared, "model.shared", cfg.model.shared,
              "false for TRPO (the trust-region step must move the policy's parameters only)")
@@ -245,6 +259,12 @@ def validate(cfg: TrainConfig) -> None:
     for key, value in [("trpo.cg_iterations", t.cg_iterations), ("trpo.max_backtracks", t.max_backtracks),
                        ("trpo.fisher_subsample", t.fisher_subsample)]:
         _require(value >= 1, key, value, "an integer >= 1")
+    p = cfg.ppo
+    _require(0 < p.clip_epsilon < 1, "ppo.clip_epsilon", p.clip_epsilon, "a value in (0, 1)")
+    _require(p.clip_value is None or p.clip_value > 0, "ppo.clip_value", p.clip_value, "a value > 0 or null")
+    _require(p.clip_value is None or cfg.model.critic, "ppo.clip_value", p.clip_value,
+             "null unless model.critic is true (it clips the critic's loss)")
+    _require(p.target_kl is None or p.target_kl > 0, "ppo.target_kl", p.target_kl, "a value > 0 or null")
     needs_critic = cfg.estimator.name in ("n_step", "gae")
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")

@@ -103,9 +103,10 @@ class FinishedEpisodes:
 class Minibatches:
     """``epochs × num_minibatches`` minibatches of a flat batch, each epoch a pass without replacement
     through one ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)`` kept across updates (it is
-    emptied and refilled, not rebuilt, while the batch size stays the same). One epoch and one minibatch
-    yields the batch itself. A batch of fewer transitions than ``num_minibatches`` (possible when only
-    finished episodes are kept) is split into single transitions."""
+    emptied and refilled, not rebuilt, while the batch size stays the same). With one minibatch, each
+    epoch yields the batch itself (no shuffle: the loss is a mean over it). A batch of fewer transitions
+    than ``num_minibatches`` (possible when only finished episodes are kept) is split into single
+    transitions."""
 
     def __init__(self, *, epochs: int, num_minibatches: int):
         self.epochs, self.num_minibatches = epochs, num_minibatches
@@ -118,8 +119,9 @@ class Minibatches:
         if n == 0:
             raise ValueError("minibatches of an empty batch")
         num = min(self.num_minibatches, n)
-        if self.epochs == 1 and num == 1:
-            yield batch
+        if num == 1:  # every minibatch is the whole batch: a mean over it does not depend on the order
+            for _ in range(self.epochs):
+                yield batch
             return
         size = n // num
         if self._rb is None or self._shape != (n, size):

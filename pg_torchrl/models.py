@@ -18,10 +18,23 @@ from torchrl.data import Bounded, Categorical as CategoricalSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["make_actor", "make_critic", "make_actor_critic", "ACTIVATIONS"]
+__all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "ACTIVATIONS", "INITS"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 CONTINUOUS_DISTRIBUTIONS = ("tanh_normal", "normal")
+INITS = ("default", "orthogonal")  # PyTorch's default (Kaiming-uniform) | SB3 / CleanRL's orthogonal
+
+
+@torch.no_grad()
+def orthogonal_init_(module: nn.Module, *, output_gain: float, hidden_gain: float = 2**0.5) -> nn.Module:
+    """Orthogonal weights and zero biases for every ``nn.Linear`` of ``module``: gain √2 on the hidden
+    layers and ``output_gain`` on the last one (SB3 and CleanRL use 0.01 for the policy's output, so that
+    the initial policy is near uniform / near its mean, and 1 for the value's). In place; returns it."""
+    linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, gain=output_gain if i == len(linears) - 1 else hidden_gain)
+        nn.init.zeros_(layer.bias)
+    return module
 
 
 class _GaussianHead(nn.Module):

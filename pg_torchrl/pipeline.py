@@ -23,8 +23,8 @@ from pg_torchrl._io import atomic_write
 from pg_torchrl.config import TrainConfig, to_dict
 from pg_torchrl.data import FinishedEpisodes, Minibatches
 from pg_torchrl.envs import fit_obs_norm, make_env
-from pg_torchrl.models import make_actor, make_actor_critic
-from pg_torchrl.objectives import A2CLoss, ReinforceLoss, TRPOLoss
+from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_
+from pg_torchrl.objectives import A2CLoss, PPOClipLoss, ReinforceLoss, TRPOLoss
 from pg_torchrl.optim import trust_region_step
 from pg_torchrl.shaping import PotentialShaping, make_potential
 from pg_torchrl.value import FullReturnEstimator, NStepEstimator, RewardToGoEstimator
@@ -36,6 +36,7 @@ __all__ = [
     "ReinforceUpdater",
     "A2CUpdater",
     "TRPOUpdater",
+    "PPOUpdater",
     "NonFiniteLossError",
     "evaluate",
     "make_estimator",
@@ -245,7 +246,85 @@ class TRPOUpdater(Updater):
         return logs
 
 
-UPDATERS = {"reinforce": ReinforceUpdater, "a2c": A2CUpdater, "trpo": TRPOUpdater}
+class PPOUpdater(Updater):
+    """PPO-clip (:class:`~pg_torchrl.objectives.PPOClipLoss`): estimate advantages and value targets once
+    per collected batch (with ``ppo.recompute_advantage``, again before every epoch, with the critic as it
+    is then), then ``optim.epochs`` passes of ``optim.num_minibatches`` minibatches drawn without
+    replacement from the ``ReplayBuffer``, one Adam step each (gradient clipping at ``optim.max_grad_norm``).
+
+    Early stopping (``ppo.target_kl``): before each step the minibatch's k3 estimate of KL(π_old ‖ πθ) is
+    compared with ``1.5 · target_kl`` — SB3's and Spinning Up's rule — and the update of this batch ends
+    there, without that step. Annealing (``ppo.anneal_lr`` / ``ppo.anneal_clip``): the learning rates and
+    ε are scaled by the remaining fraction of the budget, ``1 − frames / total_frames`` (frames including
+    this batch), as SB3's linear schedules are.
+    """
+
+    KL_STOP_FACTOR = 1.5
+
+    def __init__(self, cfg: TrainConfig, actor, critic, estimator: ValueEstimatorBase):
+        self.cfg = cfg
+        p = cfg.ppo
+        self.loss = PPOClipLoss(
+            actor, critic, clip_epsilon=p.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
+            critic_coeff=cfg.loss.critic_coeff, loss_critic_type=cfg.loss.loss_critic_type,
+            clip_value=p.clip_value, normalize_advantage=p.normalize_advantage,
+        )
+        self.loss.make_value_estimator(estimator)
+        self.estimator = estimator
+        groups = network_groups(cfg, actor, critic)
+        self.optimizer, self.params = make_optimizer(cfg, groups)
+        self.base_lrs = [lr for _, lr in groups]
+        epochs = 1 if p.recompute_advantage else cfg.optim.epochs
+        self.minibatches = Minibatches(epochs=epochs, num_minibatches=cfg.optim.num_minibatches)
+
+    def _anneal(self, iteration: int) -> float:
+        """Set lr and ε for this batch; returns the remaining fraction of the budget."""
+        c = self.cfg.collector
+        remaining = max(0.0, 1.0 - iteration * c.frames_per_batch / c.total_frames)
+        if self.cfg.ppo.anneal_lr:
+            for group, lr in zip(self.optimizer.param_groups, self.base_lrs):
+                group["lr"] = lr * remaining
+        if self.cfg.ppo.anneal_clip:
+            self.loss.clip_epsilon = max(self.cfg.ppo.clip_epsilon * remaining, 1e-8)
+        return remaining
+
+    def _passes(self, batch: TensorDictBase):
+        """One iterator of minibatches per pass over the batch (estimating before each pass if asked)."""
+        if self.cfg.ppo.recompute_advantage:
+            for _ in range(self.cfg.optim.epochs):
+                self.estimator(batch)
+                yield self.minibatches(batch.reshape(-1))
+        else:
+            self.estimator(batch)
+            yield self.minibatches(batch.reshape(-1))
+
+    def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
+        p = self.cfg.ppo
+        self._anneal(iteration)
+        sums: dict[str, float] = {}
+        steps, stopped = 0, False
+        for minibatches in self._passes(batch):
+            for mb in minibatches:
+                out = self.loss(mb)
+                if p.target_kl is not None and float(out["kl_approx"]) > self.KL_STOP_FACTOR * p.target_kl:
+                    stopped = True
+                    break
+                grad_norm = gradient_step(out, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
+                steps += 1
+                for k, v in out.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + grad_norm
+            if stopped:
+                break
+        logs = {f"train/{k}": v / max(steps, 1) for k, v in sums.items()}  # means over the steps taken
+        logs.update({"ppo/steps": float(steps), "ppo/early_stop": float(stopped),
+                     "ppo/clip_epsilon": self.loss.clip_epsilon, "ppo/lr": self.optimizer.param_groups[0]["lr"]})
+        if stopped:
+            logs["ppo/stop_kl"] = float(out["kl_approx"])
+        return logs
+
+
+UPDATERS = {"reinforce": ReinforceUpdater, "a2c": A2CUpdater, "trpo": TRPOUpdater, "ppo": PPOUpdater}
 
 
 @torch.no_grad()
@@ -332,6 +411,10 @@ class Trainer:
             self.critic.to(cfg.device)
         else:
             self.actor, self.critic = make_actor(self.env, **net), None
+        if m.init == "orthogonal":
+            orthogonal_init_(self.actor, output_gain=0.01)
+            if self.critic is not None:  # a shared trunk is re-drawn here, still orthogonal
+                orthogonal_init_(self.critic, output_gain=1.0)
         self.actor.to(cfg.device)
         self.estimator = make_estimator(cfg, self.critic)
         self.updater = UPDATERS[cfg.algorithm](cfg, self.actor, self.critic, self.estimator)
