@@ -369,6 +369,12 @@ class History:
     eval_frames: list[int] = field(default_factory=list)
     eval_return: list[float] = field(default_factory=list)
     eval_std: list[float] = field(default_factory=list)
+    eval_seconds: list[float] = field(default_factory=list)  # training wall-clock at each evaluation
+
+    def seconds_to(self, threshold: float) -> float | None:
+        """Training wall-clock (collection and updates; evaluations excluded) at the first evaluation whose
+        mean return is ≥ ``threshold`` (None: never)."""
+        return next((t for t, r in zip(self.eval_seconds, self.eval_return) if r >= threshold), None)
 
     def first_reach(self, threshold: float) -> int | None:
         """Env steps at the first evaluation whose mean return is ≥ ``threshold`` (None: never)."""
@@ -422,6 +428,7 @@ class Trainer:
         self.history = History()
         self.iteration = 0
         self.frames = 0
+        self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
 
     def _make_logger(self, name: str):
         backend = self.cfg.logger.backend
@@ -455,6 +462,7 @@ class Trainer:
             "config": to_dict(self.cfg),
             "iteration": self.iteration,
             "frames": self.frames,
+            "seconds": self.seconds,
             "history": dict(self.history.__dict__),
             "torch_rng": torch.get_rng_state(),
         }
@@ -474,6 +482,7 @@ class Trainer:
             return
         self.updater.load_state_dict(state["updater"])
         self.iteration, self.frames = state["iteration"], state["frames"]
+        self.seconds = state.get("seconds", 0.0)
         self.history = History(**state["history"])
         torch.set_rng_state(state["torch_rng"])
 
@@ -487,6 +496,7 @@ class Trainer:
         self.history.eval_frames.append(self.frames)
         self.history.eval_return.append(float(returns.mean()))
         self.history.eval_std.append(float(returns.std()))
+        self.history.eval_seconds.append(self.seconds)
         self._log({"eval/episode_return": float(returns.mean()), "eval/episode_return_std": float(returns.std())})
         return float(returns.mean()), float(returns.std())
 
@@ -512,6 +522,8 @@ class Trainer:
         last_return = float("nan")
         update_seconds, start_frames, consistent = 0.0, self.frames, True
         start = time.perf_counter()
+        seconds_before = self.seconds
+        tick = start  # self.seconds counts collection and updates, not evaluations or checkpoints
         try:
             for batch in collector if remaining > 0 else ():  # [B, T]
                 n = batch.numel()
@@ -523,8 +535,10 @@ class Trainer:
                 if sync_weights:
                     collector.update_policy_weights_()
                 self.iteration, self.frames, consistent = self.iteration + 1, self.frames + n, True
-                update_seconds += time.perf_counter() - t_update
-                fps = (self.frames - start_frames) / (time.perf_counter() - start)
+                now = time.perf_counter()
+                update_seconds += now - t_update
+                self.seconds += now - tick
+                fps = (self.frames - start_frames) / (self.seconds - seconds_before)
                 self.history.frames.append(self.frames)
                 self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
                 logs.update({"train/episode_return": batch_return, "train/fps": fps})
@@ -539,6 +553,7 @@ class Trainer:
                 if self.history.eval_return:
                     postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
                 bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
+                tick = time.perf_counter()
         except KeyboardInterrupt:
             # Outside an update the state is that of the last finished iteration: keep it (resume with
             # `pg-torchrl resume`). Inside one, parameters may be half-stepped: keep the last checkpoint.
@@ -561,7 +576,8 @@ class Trainer:
             "frames": self.frames,
             "train_seconds": train_seconds,
             "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
-            "fps": (self.frames - start_frames) / train_seconds,
+            # training frames/s: collection and updates, evaluations and checkpoints excluded
+            "fps": (self.frames - start_frames) / max(self.seconds - seconds_before, 1e-9),
             "run_dir": str(self.run_dir),
             "checkpoint": str(ckpt),
             "learning_curve": str(png),

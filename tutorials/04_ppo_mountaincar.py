@@ -1,0 +1,253 @@
+"""Tutorial 4 — PPO vs TRPO vs A2C vs REINFORCE on MountainCar-v0 (the seed's Figure 3), measured.
+
+Source: the seed derivation, "Stepping Through Policy Gradients: From REINFORCE to PPO" (May 2025),
+section "PPO" and Figure 3: "I implemented PPO on the MountainCar environment and compared it [to] the
+TRPO, A2C, and REINFORCE algorithms. The plot below shows that after enough training, PPO is able to reach
+far better performance than the other algorithms." and the caption "PPO is able to learn from the sparse
+reward signal and eventually reaches much higher performance than TRPO and A2C." This script reruns the
+comparison over several seeds, with and without the reward shaping of Figure 2, and reports the true
+return.
+
+Key equations (numbered as the code below refers to them):
+
+    (1) rₜ(θ) = πθ(aₜ|sₜ) / π_old(aₜ|sₜ)                                   rₜ(θ_old) = 1
+    (2) L^CLIP(θ) = (1/N) Σₜ min(rₜ(θ) Âₜ, clip(rₜ(θ), 1 − ε, 1 + ε) Âₜ)    the clipped surrogate
+    (3) L(θ, φ) = L^CLIP(θ) − c₁ (1/N) Σₜ (V_φ(sₜ) − Rₜ)² + c₂ (1/N) Σₜ H[πθ(·|sₜ)]   maximized per minibatch
+    (4) where min(·) takes the clipped term — Âₜ > 0 with rₜ > 1 + ε, or Âₜ < 0 with rₜ < 1 − ε — its
+        gradient is zero: the objective stops paying for moving πθ further from π_old on that transition.
+        This is the "soft trust region": no constraint is enforced, but the incentive to leave it ends.
+    (5) KL(π_old ‖ πθ) ≈ (1/N) Σₜ [(rₜ − 1) − log rₜ]   (k3; what PPOClipLoss reports as ``kl_approx``)
+
+Facts that shape the comparison (read these before the numbers):
+
+- MountainCar-v0 gives −1 per step until the car reaches x ≥ 0.5, with a 200-step time limit; "solved" is
+  an average return ≥ −110. The deterministic evaluation (10 episodes, the mode of π) reports the true
+  return in every arm.
+- Two reward settings, the same for all four algorithms inside each: **unshaped** (the true reward, with
+  observation normalization — what ``configs/ppo_mountaincar.yaml`` ships) and **shaped** (Figure 2's
+  potential-based height shaping ×30 with observation normalization — what the TRPO, A2C and REINFORCE
+  MountainCar configs ship; tutorial 3 explains it). Each arm otherwise keeps its shipped config (its
+  batch shape, estimator, optimizer); the script asserts that the reward settings are identical.
+- PPO runs RL Zoo's MountainCar settings (16 envs × 16 steps, 4 epochs × 4 minibatches of 64, GAE
+  λ 0.98, Adam 3e-4, orthogonal init); the others their tutorial-3 settings. None was tuned for this
+  comparison. Evaluations every 10,240 env steps (a multiple of every arm's batch).
+- Part 1 looks at one PPO update on one real batch: per epoch, the clip fraction and the KL (5) with the
+  clip and without it (the same epochs on the unclipped surrogate Σ rₜÂₜ), to see eq. (4) at work. At
+  the config's learning rate the first update on MountainCar never reaches the clip; Part 1 uses 10× it.
+
+Run:  python tutorials/04_ppo_mountaincar.py
+Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, < 1 min, outputs to a temp dir) | full (default);
+         PG_TORCHRL_TUTORIAL_OUT=<dir> overrides where the figures go (full default: docs/figures/);
+         PG_TORCHRL_TUTORIAL_WORKERS=<k> trains k runs at a time in separate processes (default 1).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+
+from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
+from pg_torchrl.objectives.ppo import normalize_minibatch_advantage
+from pg_torchrl.pipeline import History, Trainer
+from pg_torchrl.plotting import finite_curve, plot_curves
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = {  # the four arms, in the seed's order
+    "PPO": ROOT / "configs" / "ppo_mountaincar.yaml",
+    "TRPO": ROOT / "configs" / "trpo_mountaincar.yaml",
+    "A2C": ROOT / "configs" / "a2c_mountaincar.yaml",
+    "REINFORCE": ROOT / "configs" / "reinforce_mountaincar.yaml",
+}
+SETTINGS = {  # the reward setting, applied to every arm alike
+    "unshaped": ["env.shaping=none", "env.shaping_scale=1.0", "env.normalize_obs=true"],
+    "shaped": ["env.shaping=height", "env.shaping_scale=30.0", "env.normalize_obs=true"],
+}
+SOLVED = -110.0  # MountainCar-v0's reward threshold
+EVAL_EVERY = 10_240  # env steps between evaluations: a multiple of 2048, 256 and 40
+
+
+@dataclass(frozen=True)
+class Budget:
+    seeds: tuple[int, ...]  # training seeds per algorithm and setting
+    total_frames: int  # env steps per training run (a multiple of EVAL_EVERY)
+
+
+BUDGETS = {
+    "tiny": Budget(seeds=(0,), total_frames=EVAL_EVERY),
+    "full": Budget(seeds=(0, 1, 2), total_frames=30 * EVAL_EVERY),
+}
+
+# Every Trainer run below: no logger files, no progress bar, no intermediate checkpoints.
+QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Part 1 — one PPO update on one batch, with and without the clip (eqs. 2, 4, 5).
+# ---------------------------------------------------------------------------------------------------
+def clip_at_work(cfg: TrainConfig, work: Path, epochs: int, lr_factor: float = 10.0) -> None:
+    fpb = 2048
+    cfg = apply_overrides(cfg, [f"optim.lr={cfg.optim.lr * lr_factor}", f"optim.critic_lr={cfg.optim.lr * lr_factor}"])
+    rows = {}
+    for clipped in (True, False):
+        torch.manual_seed(0)
+        trainer = Trainer(cfg, run_dir=work / f"clip_{clipped}")
+        collector = Collector(trainer.env, trainer.actor, frames_per_batch=fpb, total_frames=fpb,
+                              auto_register_policy_transforms=False)
+        batch = next(iter(collector))
+        collector.shutdown()
+        updater = trainer.updater
+        updater.estimator(batch)
+        flat = batch.reshape(-1)
+        per_epoch = []
+        mb_size = fpb // cfg.optim.num_minibatches
+        for _ in range(epochs):
+            for i in range(cfg.optim.num_minibatches):
+                mb = flat[i * mb_size:(i + 1) * mb_size]
+                if clipped:
+                    out = updater.loss(mb)  # −L^CLIP (2) + the critic term
+                    loss = out["loss_objective"] + out["loss_critic"]
+                else:  # −(1/N) Σ rₜÂₜ, the same normalized advantages, the same critic term
+                    lm = updater.loss
+                    adv = normalize_minibatch_advantage(mb["advantage"])
+                    r = (lm._log_prob(mb, lm._dist(mb)) - lm._old_log_prob(mb)).exp()
+                    loss = -(r * adv).mean() + lm.critic_loss(mb)
+                updater.optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(updater.params, cfg.optim.max_grad_norm)
+                updater.optimizer.step()
+            with torch.no_grad():  # measured on the whole batch with the real ε, after the epoch
+                cfg_eps = cfg.ppo.clip_epsilon
+                dist = updater.loss._dist(flat)
+                log_r = updater.loss._log_prob(flat, dist) - updater.loss._old_log_prob(flat)
+                r = log_r.exp()
+                adv = flat["advantage"]
+                outward = ((adv > 0) & (r > 1 + cfg_eps)) | ((adv < 0) & (r < 1 - cfg_eps))  # eq. (4)
+                per_epoch.append((float(((r - 1).abs() > cfg_eps).float().mean()), float(outward.float().mean()),
+                                  float(((r - 1) - log_r).mean()), float(r.min()), float(r.max())))
+        rows[clipped] = per_epoch
+    print(f"## Part 1 — one update on one batch ({fpb} env steps of the initial policy, "
+          f"{cfg.optim.num_minibatches} minibatches per epoch, ε = {cfg.ppo.clip_epsilon}, Adam lr "
+          f"{cfg.optim.lr:g} = {lr_factor:g}× the config's, so that ratios reach the clip within a few epochs)\n")
+    print("| epoch | clipped: share |rₜ−1|>ε | clipped: share with zero gradient (4) | clipped: KL (5) | "
+          "clipped: rₜ range | unclipped: share |rₜ−1|>ε | unclipped: KL (5) | unclipped: rₜ range |")
+    print("|---|---|---|---|---|---|---|---|")
+    for e, (c, u) in enumerate(zip(rows[True], rows[False]), start=1):
+        print(f"| {e} | {c[0]:.3f} | {c[1]:.3f} | {c[2]:.2e} | [{c[3]:.2f}, {c[4]:.2f}] | {u[0]:.3f} | {u[2]:.2e} | "
+              f"[{u[3]:.2f}, {u[4]:.2f}] |")
+    print("\n(both runs start from the same θ_old and batch; the unclipped one maximizes Σ rₜÂₜ with the same "
+          "optimizer, the TRPO surrogate without a trust region.)\n")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Part 2 — the comparison: 4 algorithms × 2 reward settings × several seeds, true evaluation return.
+# ---------------------------------------------------------------------------------------------------
+def arm_config(base: TrainConfig, setting: str, seed: int, budget: Budget) -> TrainConfig:
+    fpb = base.collector.frames_per_batch
+    assert EVAL_EVERY % fpb == 0 and budget.total_frames % EVAL_EVERY == 0
+    return apply_overrides(base, [*SETTINGS[setting], f"collector.total_frames={budget.total_frames}",
+                                  f"eval.interval={EVAL_EVERY // fpb}", f"seed={seed}"])
+
+
+def _train(job: tuple[str, str, TrainConfig, str]) -> tuple[str, str, History, dict]:
+    name, setting, cfg, run_dir = job
+    torch.set_num_threads(1)
+    trainer = Trainer(cfg, run_dir=run_dir)
+    summary = trainer.train()
+    return name, setting, trainer.history, summary
+
+
+def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, out_dir: Path, workers: int):
+    print("## Part 2 — PPO vs TRPO vs A2C vs REINFORCE on MountainCar-v0, true evaluation return\n")
+    print(f"{budget.total_frames} env steps per run, seeds {list(budget.seeds)}, deterministic evaluation "
+          f"(10 episodes, true return) every {EVAL_EVERY} env steps, {workers} run(s) at a time.\n")
+    jobs = []
+    for setting in SETTINGS:
+        reward_keys = {k: v for k, v in to_dict(arm_config(bases["PPO"], setting, 0, budget))["env"].items()
+                       if k in ("shaping", "shaping_scale", "normalize_obs")}
+        for name, base in bases.items():
+            cfg = arm_config(base, setting, 0, budget)
+            env = to_dict(cfg)["env"]
+            assert {k: env[k] for k in reward_keys} == reward_keys, (name, setting)
+            jobs += [(name, setting, arm_config(base, setting, s, budget), str(work / f"{name}_{setting}_s{s}"))
+                     for s in budget.seeds]
+        print(f"{setting}: {reward_keys} in every arm")
+    print()
+    start = time.perf_counter()
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            finished = list(pool.map(_train, jobs))
+    else:
+        finished = [_train(job) for job in jobs]
+    print(f"(all {len(jobs)} runs: {time.perf_counter() - start:.0f} s)\n")
+    results: dict[str, dict[str, list[tuple[History, dict]]]] = {}
+    for name, setting, history, summary in finished:
+        results.setdefault(setting, {}).setdefault(name, []).append((history, summary))
+
+    pngs = []
+    for setting, by_algo in results.items():
+        evals = {k: [finite_curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in by_algo.items()}
+        pngs.append(plot_curves(
+            evals, grid=np.linspace(EVAL_EVERY, budget.total_frames, 100), path=out_dir / f"ppo_mountaincar_{setting}.png",
+            title=f"MountainCar-v0, {setting} training reward, true return\ndeterministic evaluation "
+                  "(mean, min–max over seeds)", ylabel="true evaluation return (10 episodes)"))
+        print(f"### {setting} training reward\n")
+        print(f"| algorithm | final eval return, mean ± std over seeds | mean eval return over the run | best eval "
+              f"return, mean over seeds | env steps to first eval ≥ {SOLVED:.0f}, per seed | reached | frames/s |")
+        print("|---|---|---|---|---|---|---|")
+        for name, runs in by_algo.items():
+            final = np.array([s["eval_return"] for _, s in runs])
+            over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
+            best = np.array([max(h.eval_return) for h, _ in runs])
+            reach = [h.first_reach(SOLVED) for h, _ in runs]
+            per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
+            fps = np.mean([s["fps"] for _, s in runs])
+            print(f"| {name} | {final.mean():.1f} ± {final.std():.1f} | {over_run.mean():.1f} ± {over_run.std():.1f} | "
+                  f"{best.mean():.1f} | {per_seed} | {sum(r is not None for r in reach)}/{len(reach)} | {fps:.0f} |")
+        print("\n(std over seeds with ddof=0; 'mean eval return over the run' averages each seed's evaluations, a "
+              "learning-speed summary; −200: the flag was never reached in any evaluation episode; frames/s "
+              f"while training, {workers} run(s) sharing the machine.)\n")
+        print("| env steps | " + " | ".join(by_algo) + " |")
+        print("|---" * (1 + len(by_algo)) + "|")
+        for i, frames in enumerate(by_algo["PPO"][0][0].eval_frames):
+            cells = [f"{np.mean([h.eval_return[i] for h, _ in runs]):.1f}" for runs in by_algo.values()]
+            print(f"| {frames} | " + " | ".join(cells) + " |")
+        print("\n(mean eval return over seeds at each evaluation.)\n")
+    return pngs
+
+
+def main() -> None:
+    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
+    if name not in BUDGETS:
+        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(BUDGETS)}")
+    budget = BUDGETS[name]
+    workers = int(os.environ.get("PG_TORCHRL_TUTORIAL_WORKERS", "1"))
+    if workers < 1:
+        raise SystemExit(f"PG_TORCHRL_TUTORIAL_WORKERS={workers}: expected an integer >= 1")
+    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
+    if out:
+        out_dir = Path(out)
+    elif name == "full":
+        out_dir = ROOT / "docs" / "figures"
+    else:
+        out_dir = Path(tempfile.mkdtemp(prefix="pg_torchrl_tutorial04_"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    print(f"# Tutorial 4 — PPO vs TRPO vs A2C vs REINFORCE on MountainCar-v0 (budget={name}, figures in {out_dir})\n")
+    start = time.perf_counter()
+    bases = {k: load_config(path, QUIET) for k, path in CONFIGS.items()}  # read once
+    with tempfile.TemporaryDirectory(prefix="pg_torchrl_runs_") as work:
+        clip_at_work(bases["PPO"], Path(work), epochs=10 if name == "full" else 3)
+        pngs = run_comparison(bases, budget, Path(work), out_dir, workers)
+    for png in pngs:
+        print(f"figure: {png}")
+    print(f"\ntotal time: {time.perf_counter() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
