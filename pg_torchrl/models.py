@@ -13,12 +13,13 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
-from tensordict.nn import InteractionType, TensorDictModule
+from tensordict.nn import InteractionType, TensorDictModule, interaction_type
 from torchrl.data import Bounded, Categorical as CategoricalSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules.distributions.utils import sample_and_log_prob
 
-__all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "ACTIVATIONS", "INITS"]
+__all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "PolicyActor", "ACTIVATIONS", "INITS"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 CONTINUOUS_DISTRIBUTIONS = ("tanh_normal", "normal")
@@ -48,6 +49,30 @@ class _GaussianHead(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         loc = self.net(obs)
         return loc, self.log_std.exp().expand_as(loc)
+
+
+class PolicyActor(ProbabilisticActor):
+    """A ``ProbabilisticActor`` (observation → distribution parameters → sampled action and its
+    log-probability) whose forward takes a short path in the collector's case: sampling
+    (``ExplorationType.RANDOM``) with no ``tensordict_out``. There it calls the network on the observation
+    tensor directly and samples with TorchRL's own ``sample_and_log_prob``, skipping the generic
+    dispatch of ``TensorDictSequential`` (≈ 40% of the policy's time per collector step with a 64×64
+    MLP). Same keys, same values and the same random draws as the stock forward (tested); every other
+    call (deterministic evaluation, ``get_dist`` in the losses) is the stock one."""
+
+    def forward(self, tensordict, tensordict_out=None, **kwargs):
+        params_module, prob = self.module[0], self.module[-1]
+        kind = interaction_type() or prob.default_interaction_type
+        if tensordict_out is not None or kwargs or kind is not InteractionType.RANDOM or not prob.return_log_prob:
+            return super().forward(tensordict, tensordict_out, **kwargs)
+        out = params_module.module(*(tensordict.get(k) for k in params_module.in_keys))
+        for key, value in zip(params_module.out_keys, out if isinstance(out, tuple) else (out,)):
+            tensordict.set(key, value)
+        dist = prob.get_dist(tensordict)
+        sample, log_prob = sample_and_log_prob(dist, torch.Size(), reparameterize=dist.has_rsample)
+        tensordict.set(prob.dist_sample_keys[0], sample)
+        tensordict.set(prob.log_prob_key, log_prob)
+        return tensordict
 
 
 def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str) -> MLP:
@@ -85,7 +110,7 @@ def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distri
     if isinstance(spec, CategoricalSpec):
         net = _mlp(in_features, int(spec.n), hidden_sizes, activation)
         module = TensorDictModule(net, in_keys=[in_key], out_keys=["logits"])
-        return ProbabilisticActor(
+        return PolicyActor(
             module,
             in_keys=["logits"],
             spec=env.full_action_spec,
@@ -106,7 +131,7 @@ def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distri
             raise ValueError(
                 f"continuous_distribution must be 'tanh_normal' or 'normal', got {continuous_distribution!r}"
             )
-        return ProbabilisticActor(
+        return PolicyActor(
             module,
             in_keys=["loc", "scale"],
             spec=env.full_action_spec,

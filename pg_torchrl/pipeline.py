@@ -71,13 +71,13 @@ def gradient_step(
     step. A non-finite term or gradient raises :class:`NonFiniteLossError` naming it and the iteration,
     before anything is stepped. Returns the gradient norm before clipping."""
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
-    for name, value in terms.items():
-        if not torch.isfinite(value).all():
-            raise NonFiniteLossError(
-                f"{name} is {value.item()} at iteration {iteration}; stopped before the optimizer step, "
-                "nothing of this iteration was saved"
-            )
     total = sum(terms.values())
+    if not torch.isfinite(total):  # one check for all: a non-finite term makes the sum non-finite
+        name, value = next((k, v) for k, v in terms.items() if not torch.isfinite(v).all())
+        raise NonFiniteLossError(
+            f"{name} is {value.item()} at iteration {iteration}; stopped before the optimizer step, "
+            "nothing of this iteration was saved"
+        )
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     if max_grad_norm is not None:
@@ -289,14 +289,16 @@ class PPOUpdater(Updater):
         return remaining
 
     def _passes(self, batch: TensorDictBase):
-        """One iterator of minibatches per pass over the batch (estimating before each pass if asked)."""
+        """One iterator of minibatches per pass over the batch (estimating before each pass if asked), of
+        only the entries the loss reads (a third of the collector's: cheaper to buffer and slice)."""
+        keys = self.loss.in_keys
         if self.cfg.ppo.recompute_advantage:
             for _ in range(self.cfg.optim.epochs):
                 self.estimator(batch)
-                yield self.minibatches(batch.reshape(-1))
+                yield self.minibatches(batch.reshape(-1).select(*keys))
         else:
             self.estimator(batch)
-            yield self.minibatches(batch.reshape(-1))
+            yield self.minibatches(batch.reshape(-1).select(*keys))
 
     def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
         p = self.cfg.ppo

@@ -95,3 +95,26 @@ def test_obs_norm_standardizes():
     env = make_env("MountainCar-v0", 4, seed=1, obs_norm=norm)
     obs = env.rollout(100, break_when_any_done=False)["observation"].reshape(-1, 2)
     assert obs.mean(0).abs().max() < 1.0 and (obs.std(0) - 1).abs().max() < 0.6
+
+
+@pytest.mark.parametrize("env_id,dist", [("CartPole-v1", "tanh_normal"), ("Pendulum-v1", "tanh_normal"),
+                                         ("Pendulum-v1", "normal")])
+def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist):
+    from torchrl.envs import ExplorationType, set_exploration_type
+    from torchrl.modules import ProbabilisticActor
+
+    from pg_torchrl.models import PolicyActor, make_actor
+
+    env = make_env(env_id, 4, seed=0)
+    actor = make_actor(env, continuous_distribution=dist)
+    assert isinstance(actor, PolicyActor)
+    td = env.reset()
+    for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+        with set_exploration_type(kind):
+            torch.manual_seed(1)
+            ours = actor(td.clone())
+            torch.manual_seed(1)
+            stock = ProbabilisticActor.forward(actor, td.clone())
+        assert set(ours.keys(True)) == set(stock.keys(True))
+        for key in stock.keys(True, True):
+            torch.testing.assert_close(ours[key], stock[key], msg=str(key))

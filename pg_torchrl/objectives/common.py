@@ -242,9 +242,11 @@ class PolicyGradientLoss(LossModule):
             out.set("loss_entropy", -self.entropy_coeff * entropy.mean())
 
     def _batch_and_advantage(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
-        """A shallow copy of the batch (the input is never modified) and its constant advantage, both
-        restricted to the ``mask`` entries when the batch has one (estimated on the whole batch first)."""
-        tensordict = tensordict.copy()
+        """The batch (a shallow copy when the estimator must write into it: the input is never modified)
+        and its constant advantage, both restricted to the ``mask`` entries when the batch has one
+        (estimated on the whole batch first)."""
+        if tensordict.get(self.tensor_keys.advantage, None) is None:
+            tensordict = tensordict.copy()  # the estimator writes into it
         advantage = self._advantage(tensordict)
         mask = tensordict.get(self.tensor_keys.mask, None)
         if mask is not None:
@@ -254,7 +256,7 @@ class PolicyGradientLoss(LossModule):
 
     def _score_function_terms(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The vanilla policy-gradient terms: ``loss_objective = −mean(log π_θ(a|s)·Â)`` with ``Â``
-        constant, plus the critic and entropy terms. Works on a shallow copy: the input is not modified."""
+        constant, plus the critic and entropy terms. The input is not modified."""
         tensordict, advantage = self._batch_and_advantage(tensordict)
         dist = self._dist(tensordict)
         log_prob = self._log_prob(tensordict, dist)

@@ -110,6 +110,13 @@ class PPOClipLoss(PolicyGradientLoss):
         self.clip_value = None if clip_value is None else float(clip_value)
         self.normalize_advantage = bool(normalize_advantage)
 
+    @property
+    def in_keys(self):
+        keys = [*super().in_keys, self.tensor_keys.sample_log_prob]
+        if self.clip_value is not None:
+            keys.append(self.tensor_keys.value)
+        return keys
+
     def _old_log_prob(self, td: TensorDictBase) -> Tensor:
         old = td.get(self.tensor_keys.sample_log_prob, None)
         if old is None:
