@@ -252,6 +252,9 @@ class PPOUpdater(Updater):
     is then), then ``optim.epochs`` passes of ``optim.num_minibatches`` minibatches drawn without
     replacement from the ``ReplayBuffer``, one Adam step each (gradient clipping at ``optim.max_grad_norm``).
 
+    Logged: the means of the loss terms and diagnostics over the last epoch's minibatches (over all steps
+    taken when ``ppo.target_kl`` is set), the mean gradient norm, the number of steps.
+
     Early stopping (``ppo.target_kl``): before each step the minibatch's k3 estimate of KL(π_old ‖ πθ) is
     compared with ``1.5 · target_kl`` — SB3's and Spinning Up's rule — and the update of this batch ends
     there, without that step. Annealing (``ppo.anneal_lr`` / ``ppo.anneal_clip``): the learning rates and
@@ -303,24 +306,35 @@ class PPOUpdater(Updater):
     def __call__(self, batch: TensorDictBase, iteration: int) -> dict[str, float]:
         p = self.cfg.ppo
         self._anneal(iteration)
+        per_epoch = min(self.cfg.optim.num_minibatches, batch.batch_size.numel())
+        total = self.cfg.optim.epochs * per_epoch
+        # diagnostics (clip fraction, entropy, explained variance, ...) cost ~10% of a step: computed on
+        # the last epoch only, whose means are logged — or on every step when the KL is watched
+        diag_from = 0 if p.target_kl is not None else total - per_epoch
         sums: dict[str, float] = {}
-        steps, stopped = 0, False
-        for minibatches in self._passes(batch):
-            for mb in minibatches:
-                out = self.loss(mb)
-                if p.target_kl is not None and float(out["kl_approx"]) > self.KL_STOP_FACTOR * p.target_kl:
-                    stopped = True
+        steps, diag_steps, grad_norms, stopped = 0, 0, 0.0, False
+        try:
+            for minibatches in self._passes(batch):
+                for mb in minibatches:
+                    self.loss.diagnostics = steps >= diag_from
+                    out = self.loss(mb)
+                    if p.target_kl is not None and float(out["kl_approx"]) > self.KL_STOP_FACTOR * p.target_kl:
+                        stopped = True
+                        break
+                    grad_norms += gradient_step(out, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
+                    steps += 1
+                    if self.loss.diagnostics:
+                        diag_steps += 1
+                        for k, v in out.items():
+                            sums[k] = sums.get(k, 0.0) + float(v.detach())
+                if stopped:
                     break
-                grad_norm = gradient_step(out, self.optimizer, self.params, self.cfg.optim.max_grad_norm, iteration)
-                steps += 1
-                for k, v in out.items():
-                    sums[k] = sums.get(k, 0.0) + float(v.detach())
-                sums["grad_norm"] = sums.get("grad_norm", 0.0) + grad_norm
-            if stopped:
-                break
-        logs = {f"train/{k}": v / max(steps, 1) for k, v in sums.items()}  # means over the steps taken
-        logs.update({"ppo/steps": float(steps), "ppo/early_stop": float(stopped),
-                     "ppo/clip_epsilon": self.loss.clip_epsilon, "ppo/lr": self.optimizer.param_groups[0]["lr"]})
+        finally:
+            self.loss.diagnostics = True
+        logs = {f"train/{k}": v / diag_steps for k, v in sums.items()}
+        logs.update({"train/grad_norm": grad_norms / max(steps, 1), "ppo/steps": float(steps),
+                     "ppo/early_stop": float(stopped), "ppo/clip_epsilon": self.loss.clip_epsilon,
+                     "ppo/lr": self.optimizer.param_groups[0]["lr"]})
         if stopped:
             logs["ppo/stop_kl"] = float(out["kl_approx"])
         return logs

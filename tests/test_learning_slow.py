@@ -28,3 +28,18 @@ def test_reinforce_solves_cartpole(seed, tmp_path):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a2c_solves_cartpole(seed, tmp_path):
     assert steps_to("a2c_cartpole.yaml", seed, 300_000, 475, tmp_path, "eval.interval=250") is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ppo_solves_cartpole(seed, tmp_path):
+    """RL Zoo's settings and budget (configs/ppo_cartpole.yaml, 100k steps): an evaluation ≥ 475."""
+    assert steps_to("ppo_cartpole.yaml", seed, 100_096, 475, tmp_path, "eval.interval=20") is not None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ppo_solves_mountaincar(seed, tmp_path):
+    """configs/ppo_mountaincar.yaml (true sparse reward, observation normalization): an evaluation ≥ −110
+    within 300k steps (measured: seeds 0–2 at 174k / 143k / 225k)."""
+    assert steps_to("ppo_mountaincar.yaml", seed, 300_032, -110, tmp_path, "eval.interval=40") is not None

@@ -249,3 +249,18 @@ def test_ppo_learns_cartpole(tmp_path):
         "collector.total_frames=40960", "eval.interval=0", "logger.checkpoint_interval=0", "logger.backend=none",
         "logger.progress=false", f"logger.run_dir={tmp_path}"])
     assert Trainer(cfg).train()["eval_return"] >= 400
+
+
+def test_diagnostics_off_keeps_the_loss_terms():
+    actor, critic, batch = collected("CartPole-v1")
+    loss = PPOClipLoss(actor, critic, entropy_coeff=0.01)
+    full = loss(batch)
+    loss.diagnostics = False
+    lean = loss(batch)
+    # the entropy comes free with its loss term; the rest is skipped
+    assert set(lean.keys()) == {"loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx"}
+    assert {"clip_fraction", "explained_variance", "ratio_mean"} <= set(full.keys())
+    for key in lean.keys():
+        torch.testing.assert_close(lean[key], full[key])
+    loss.entropy_coeff = 0.0
+    assert set(loss(batch).keys()) == {"loss_objective", "loss_critic", "kl_approx"}

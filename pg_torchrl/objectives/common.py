@@ -231,10 +231,11 @@ class PolicyGradientLoss(LossModule):
             var = target.var(correction=0)
             out.set("explained_variance", 1 - (target - value).var(correction=0) / var.clamp_min(1e-8))
 
-    def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, out: TensorDictBase) -> None:
+    def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, out: TensorDictBase, *,
+                       diagnostics: bool = True) -> None:
         """``loss_entropy = −entropy_coeff · mean H[π_θ(·|sₜ)]`` when ``entropy_coeff > 0``; the entropy
         itself is reported (detached) when it has a closed form or is needed anyway."""
-        if self.entropy_coeff == 0 and not has_analytic_entropy(dist):
+        if self.entropy_coeff == 0 and (not diagnostics or not has_analytic_entropy(dist)):
             return  # a sampled estimate only for a diagnostic: not worth a draw per update
         entropy = entropy_of(dist, tensordict.batch_size)
         out.set("entropy", entropy.detach().mean())

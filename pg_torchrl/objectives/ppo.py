@@ -57,6 +57,8 @@ class PPOClipLoss(PolicyGradientLoss):
             estimator stored under ``"state_value"`` when it ran (our estimators and TorchRL's GAE do).
         normalize_advantage: standardize the advantage over each input (eq. 6) — with minibatches, per
             minibatch, as SB3 does. Default False.
+        diagnostics: compute the detached diagnostics below (default True; an attribute, so an update
+            loop may switch them off for the minibatches it does not log; ``kl_approx`` is always there).
 
     Returns a TensorDict of the ``loss_*`` terms and detached diagnostics: ``clip_fraction`` (share of
     transitions with |rₜ − 1| > ε), ``kl_approx`` (eq. 5), ``ratio_mean``, ``ratio_max``, ``entropy``,
@@ -97,6 +99,7 @@ class PPOClipLoss(PolicyGradientLoss):
         loss_critic_type: str = "l2",
         clip_value: float | None = None,
         normalize_advantage: bool = False,
+        diagnostics: bool = True,
     ):
         super().__init__(actor_network, critic_network, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
                          loss_critic_type=loss_critic_type)
@@ -109,6 +112,7 @@ class PPOClipLoss(PolicyGradientLoss):
         self.clip_epsilon = float(clip_epsilon)
         self.clip_value = None if clip_value is None else float(clip_value)
         self.normalize_advantage = bool(normalize_advantage)
+        self.diagnostics = bool(diagnostics)
 
     @property
     def in_keys(self):
@@ -139,15 +143,16 @@ class PPOClipLoss(PolicyGradientLoss):
         surrogate = torch.minimum(ratio * advantage, ratio.clamp(1 - eps, 1 + eps) * advantage)  # eq. (2)
         out = TensorDict({"loss_objective": -surrogate.mean()}, batch_size=[])
         with torch.no_grad():
-            out.set("clip_fraction", ((ratio - 1).abs() > eps).float().mean())
             out.set("kl_approx", ((ratio - 1) - log_ratio).mean())  # eq. (5)
-            out.set("ratio_mean", ratio.mean())
-            out.set("ratio_max", ratio.max())
+            if self.diagnostics:
+                out.set("clip_fraction", ((ratio - 1).abs() > eps).float().mean())
+                out.set("ratio_mean", ratio.mean())
+                out.set("ratio_max", ratio.max())
         if self.clip_value is None:
-            self._critic_terms(td, out)  # eq. (3)
+            self._critic_terms(td, out, diagnostics=self.diagnostics)  # eq. (3)
         else:
             self._clipped_critic_terms(td, out)  # eq. (3')
-        self._entropy_terms(dist, td, out)  # eq. (4)
+        self._entropy_terms(dist, td, out, diagnostics=self.diagnostics)  # eq. (4)
         return out
 
     def _clipped_critic_terms(self, td: TensorDictBase, out: TensorDictBase) -> None:
@@ -174,6 +179,8 @@ class PPOClipLoss(PolicyGradientLoss):
         loss = torch.maximum(critic_distance(value, target, self.loss_critic_type),
                              critic_distance(clipped, target, self.loss_critic_type))
         out.set("loss_critic", self.critic_coeff * loss.mean())
+        if not self.diagnostics:
+            return
         with torch.no_grad():
             out.set("value_clip_fraction", (delta.abs() > self.clip_value).float().mean())
             out.set("explained_variance",
