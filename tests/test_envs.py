@@ -118,3 +118,31 @@ def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist):
         assert set(ours.keys(True)) == set(stock.keys(True))
         for key in stock.keys(True, True):
             torch.testing.assert_close(ours[key], stock[key], msg=str(key))
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1"])
+def test_fast_step_and_maybe_reset_equals_the_stock_method(env_id, monkeypatch):
+    from torchrl.envs import EnvBase
+
+    from pg_torchrl.models import make_actor
+
+    def batches(stock: bool):
+        if stock:
+            monkeypatch.setattr(VectorGymEnv, "step_and_maybe_reset", EnvBase.step_and_maybe_reset)
+        else:
+            monkeypatch.undo()
+        torch.manual_seed(0)
+        env = make_env(env_id, 4, seed=3)
+        actor = make_actor(env)
+        collector = Collector(env, actor, frames_per_batch=4 * 150, total_frames=4 * 150 * 3,
+                              auto_register_policy_transforms=False)
+        out = [b.clone() for b in collector]
+        collector.shutdown()
+        return out
+
+    stock, fast = batches(True), batches(False)
+    assert sum(int(b["next", "done"].sum()) for b in stock) > 0  # resets happened
+    for a, b in zip(stock, fast):
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in a.keys(True, True):
+            torch.testing.assert_close(a[key], b[key], msg=str(key))
