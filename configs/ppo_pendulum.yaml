@@ -1,6 +1,8 @@
 # PPO-clip on Pendulum-v1 after RL Zoo's settings (hyperparams/ppo.yml, Pendulum-v1: 4 envs, n_steps 1024,
 # gamma 0.9, gae_lambda 0.95, n_epochs 10, batch 64, lr 1e-3, clip 0.2, ent 0) without its gSDE exploration:
 # a TanhNormal policy with a state-independent log-std instead, and observation normalization.
+# Measured (seed 0, evaluation every 20k steps): −1016, −388, −180, −221, −283, −175, −118, −115, −249, −156
+# over the 200k steps — the −200 threshold first at 61k, and not held steadily (RL Zoo's gSDE is absent).
 algorithm: ppo
 seed: 0
 env:

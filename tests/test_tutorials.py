@@ -75,3 +75,22 @@ def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
     assert "| algorithm | final eval return, mean ± std over seeds |" in out
     for algo in ("TRPO", "A2C", "REINFORCE"):  # "| TRPO | -170.7 ± 19.3 | …"
         assert re.search(rf"^\| {algo} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE), algo
+
+
+def test_tutorial_04_ppo_mountaincar_tiny(tmp_path):
+    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tutorials" / "04_ppo_mountaincar.py")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
+    out = proc.stdout
+    for png in ("ppo_mountaincar_unshaped.png", "ppo_mountaincar_shaped.png"):
+        assert (tmp_path / png).is_file(), png
+    # the clip-at-work table (one row per epoch) and one comparison table per reward setting
+    assert "| epoch | clipped: share |rₜ−1|>ε |" in out
+    assert re.search(r"^\| 3 \| [0-9.]+ \| [0-9.]+ \|", out, re.MULTILINE)
+    for setting in ("unshaped", "shaped"):
+        assert f"### {setting} training reward" in out
+    for algo in ("PPO", "TRPO", "A2C", "REINFORCE"):  # "| PPO | -126.4 ± 0.0 | …", once per setting
+        assert len(re.findall(rf"^\| {algo} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE)) == 2, algo
