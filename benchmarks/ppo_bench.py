@@ -2,6 +2,7 @@
 TorchRL's own ClipPPOLoss + GAE, in one run.
 
     python benchmarks/ppo_bench.py [--seeds 0 1 2 3 4] [--frames 100096] [--eval-every 5120]
+    python benchmarks/ppo_bench.py --overhead     # collector and update step against plain loops
 
 Settings on all three (RL Zoo hyperparams/ppo.yml CartPole-v1 + SB3's PPO defaults = configs/ppo_cartpole.yaml):
 8 envs × 32 steps = 256 frames per batch, 20 epochs × one minibatch of 256, γ 0.98, GAE λ 0.8, lr 1e-3 and
@@ -147,6 +148,84 @@ def torchrl_native(frames: int, seed: int, eval_every: int) -> dict:
     return {"fps": done_frames / seconds, "steps": reach[0], "seconds": reach[1], "final": final}
 
 
+def overhead(rounds: int = 5) -> None:
+    """Where the time goes: our collector step and our PPO minibatch step, each against the plain loop that
+    does the same work (gymnasium CartPoleVectorEnv ×8 + the same policy network and sampling; the same
+    loss in bare torch + clip + fused Adam on the same tensors), rounds interleaved."""
+    import gymnasium as gym
+    from torch import nn
+    from torchrl.collectors import Collector
+    from torchrl.objectives.value import GAE
+
+    from pg_torchrl.envs import make_env
+    from pg_torchrl.models import make_actor_critic
+    from pg_torchrl.objectives import PPOClipLoss
+    from pg_torchrl.pipeline import gradient_step
+
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 8, seed=0)
+    actor, critic = make_actor_critic(env)
+    collector = Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)
+    batches = iter(collector)
+    net = actor.module[0].module
+    venv = gym.make_vec("CartPole-v1", num_envs=8, vectorization_mode="vector_entry_point")
+    obs_np = [venv.reset(seed=0)[0]]
+
+    def plain_collect():
+        with torch.no_grad():
+            for _ in range(32):
+                logits = net(torch.as_tensor(obs_np[0], dtype=torch.float32))
+                dist = torch.distributions.Categorical(logits=logits)
+                action = dist.sample()
+                dist.log_prob(action)
+                obs_np[0] = venv.step(action.numpy())[0]
+
+    batch = next(batches)
+    GAE(gamma=0.98, lmbda=0.8, value_network=critic, vectorized=True)(batch)
+    loss = PPOClipLoss(actor, critic, normalize_advantage=True, diagnostics=False)
+    flat = batch.reshape(-1).select(*loss.in_keys)
+    params = list(loss.parameters())
+    optim = torch.optim.Adam(params, lr=1e-5, eps=1e-5, fused=True)
+    anet = net
+    cnet = critic.module
+    obs, act, old = flat["observation"], flat["action"], flat["action_log_prob"]
+    adv, tgt = flat["advantage"].squeeze(-1), flat["value_target"].squeeze(-1)
+
+    def ours_step():
+        gradient_step(loss(flat), optim, params, 0.5, 1)
+
+    def plain_step():
+        logp = torch.log_softmax(anet(obs), -1).gather(-1, act[:, None]).squeeze(-1)
+        r = (logp - old).exp()
+        a = (adv - adv.mean()) / adv.std()
+        objective = -torch.minimum(r * a, r.clamp(0.8, 1.2) * a).mean()
+        total = objective + 0.5 * (cnet(obs).squeeze(-1) - tgt).pow(2).mean()
+        optim.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.5)
+        optim.step()
+
+    cases = {"collector step (8 envs)": (lambda: next(batches), plain_collect, 32, 10),
+             "PPO minibatch step (256)": (ours_step, plain_step, 1, 200)}
+    print("\n# Where the time goes (ms; median of interleaved rounds)\n")
+    print("| what | pg_torchrl | plain gymnasium + torch | ratio |")
+    print("|---|---:|---:|---:|")
+    for name, (ours_fn, plain_fn, per_call, calls) in cases.items():
+        times = {"ours": [], "plain": []}
+        for fn in (ours_fn, plain_fn):
+            for _ in range(3):
+                fn()
+        for _ in range(rounds):
+            for key, fn in (("ours", ours_fn), ("plain", plain_fn)):
+                start = time.perf_counter()
+                for _ in range(calls):
+                    fn()
+                times[key].append(1e3 * (time.perf_counter() - start) / calls / per_call)
+        o, p = statistics.median(times["ours"]), statistics.median(times["plain"])
+        print(f"| {name} | {o:.3f} | {p:.3f} | {o / p:.2f}× |")
+    collector.shutdown()
+
+
 IMPLEMENTATIONS = {"pg_torchrl": ours, "Stable-Baselines3 2.9": sb3, "TorchRL-native": torchrl_native}
 
 
@@ -160,8 +239,12 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=100_096, help="env steps per run (a multiple of 256)")
     parser.add_argument("--eval-every", type=int, default=5120, help="env steps between evaluations")
     parser.add_argument("--only", nargs="+", choices=list(IMPLEMENTATIONS), default=list(IMPLEMENTATIONS))
+    parser.add_argument("--overhead", action="store_true", help="only the where-the-time-goes table")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.overhead:
+        overhead()
+        return
     results = {name: [] for name in args.only}
     for seed in args.seeds:
         for name in args.only:
