@@ -1,6 +1,6 @@
 """``pg-torchrl train | evaluate | plot``.
 
-    pg-torchrl train configs/reinforce_cartpole.yaml seed=3 loss.entropy_coeff=0.01
+    pg-torchrl train configs/ppo_cartpole.yaml seed=3 ppo.target_kl=0.02
     pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
     pg-torchrl evaluate runs/<run>/checkpoint.pt --episodes 10
     pg-torchrl plot runs/<run>/checkpoint.pt
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pg-torchrl", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train from a YAML config with key=value overrides")
-    p.add_argument("config", help="a YAML file, e.g. configs/reinforce_cartpole.yaml")
+    p.add_argument("config", help="a YAML file, e.g. configs/ppo_cartpole.yaml")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. seed=3 loss.entropy_coeff=0.01")
     p.set_defaults(func=_train)
     p = sub.add_parser("resume", help="continue an interrupted or finished run from its checkpoint")
