@@ -153,7 +153,6 @@ def overhead(rounds: int = 5) -> None:
     does the same work (gymnasium CartPoleVectorEnv ×8 + the same policy network and sampling; the same
     loss in bare torch + clip + fused Adam on the same tensors), rounds interleaved."""
     import gymnasium as gym
-    from torch import nn
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 

@@ -193,19 +193,19 @@ def updater_and_batch(cfg):
 
 def test_kl_early_stopping_stops_before_the_step(tmp_path):
     cfg = ppo_config(tmp_path, "optim.epochs=10", "optim.num_minibatches=4", "ppo.target_kl=1e-6")
-    updater, actor, batch = updater_and_batch(cfg)
+    updater, _, batch = updater_and_batch(cfg)
     logs = updater(batch, 1)
     # the first minibatch is at θ_old (KL 0): one step; the next one's KL exceeds 1.5 · 1e-6: stop
     assert logs["ppo/steps"] == 1 and logs["ppo/early_stop"] == 1.0 and logs["ppo/stop_kl"] > 1.5e-6
     cfg = ppo_config(tmp_path, "optim.epochs=3", "optim.num_minibatches=4")
-    updater, actor, batch = updater_and_batch(cfg)
+    updater, _, batch = updater_and_batch(cfg)
     logs = updater(batch, 1)
     assert logs["ppo/steps"] == 12 and logs["ppo/early_stop"] == 0.0
 
 
 def test_linear_annealing_of_lr_and_clip(tmp_path):
     cfg = ppo_config(tmp_path, "optim.epochs=1", "ppo.anneal_lr=true", "ppo.anneal_clip=true")
-    updater, actor, batch = updater_and_batch(cfg)
+    updater, _, batch = updater_and_batch(cfg)
     logs = updater(batch, 3)  # 3 × 128 of 1280 frames done
     remaining = 1 - 3 * 128 / 1280
     assert all(g["lr"] == pytest.approx(1e-3 * remaining) for g in updater.optimizer.param_groups)
@@ -215,7 +215,7 @@ def test_linear_annealing_of_lr_and_clip(tmp_path):
 def test_advantages_are_estimated_once_per_batch_unless_asked(tmp_path):
     for recompute, calls in (("false", 1), ("true", 4)):
         cfg = ppo_config(tmp_path, "optim.epochs=4", "optim.num_minibatches=2", f"ppo.recompute_advantage={recompute}")
-        updater, actor, batch = updater_and_batch(cfg)
+        updater, _, batch = updater_and_batch(cfg)
         count = []
         estimator = updater.estimator
         updater.estimator = lambda td: (count.append(1), estimator(td))[1]
