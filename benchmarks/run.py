@@ -1,0 +1,345 @@
+"""One benchmark harness: pg_torchrl against Stable-Baselines3 / sb3-contrib (and TorchRL's own ClipPPOLoss where
+a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interleaved within each seed.
+
+    python -m benchmarks.run --suite quick            # CartPole cells, 1 seed, short budgets (a few minutes)
+    python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (hours on 2 cores)
+    python -m benchmarks.run --suite full --cells ppo/CartPole-v1 a2c/MountainCar-v0 --seeds 0 1
+
+Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
+update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
+episodes, every ``eval_every`` steps; evaluation time excluded), final evaluation mean ± std, peak RSS, and the
+evaluation curve. Results go to ``--json`` (default ``runs/benchmarks/<suite>.json``), a markdown table to
+stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation, steps), and learning
+curves with the seed spread to ``--plots``.
+
+Settings: ours are the configs named per cell (``configs/``); the peers use RL Zoo's published
+hyperparameters for that (algorithm, env) (rl-baselines3-zoo ``hyperparams/{ppo,a2c,trpo}.yml``), with
+VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum) run with gSDE on the SB3 side,
+which pg_torchrl does not have. REINFORCE has no SB3 peer. Every table row names its env implementation:
+ours steps gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a
+``SyncVectorEnv`` otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of
+``GymEnv``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
+
+
+@dataclass(frozen=True)
+class Cell:
+    algorithm: str
+    env_id: str
+    config: str  # ours, under configs/
+    eval_every: int  # env steps between evaluations (a multiple of our batch)
+    frames: dict  # suite -> env steps per run
+    sb3: dict | None = None  # RL Zoo hyperparameters for the peer (None: no peer)
+    torchrl_native: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"{self.algorithm}/{self.env_id}"
+
+
+def lin(x: float) -> dict:
+    return {"linear": x}
+
+
+CELLS = [
+    Cell("ppo", "CartPole-v1", "ppo_cartpole.yaml", 5120, {"quick": 20480, "full": 100096},
+         dict(n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
+              learning_rate=lin(1e-3), clip_range=lin(0.2)), torchrl_native=True),
+    Cell("a2c", "CartPole-v1", "a2c_cartpole.yaml", 10000, {"quick": 20000, "full": 500000},
+         dict(n_envs=8, ent_coef=0.0)),
+    Cell("trpo", "CartPole-v1", "trpo_cartpole.yaml", 10240, {"quick": 20480, "full": 100352},
+         dict(n_envs=2, n_steps=512, batch_size=512, cg_damping=1e-3, gae_lambda=0.98, gamma=0.99,
+              learning_rate=1e-3, n_critic_updates=20)),
+    Cell("reinforce", "CartPole-v1", "reinforce_cartpole.yaml", 8000, {"quick": 24000, "full": 200000}),
+    Cell("ppo", "MountainCar-v0", "ppo_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
+         dict(normalize=True, n_envs=16, n_steps=16, gae_lambda=0.98, gamma=0.99, n_epochs=4, ent_coef=0.0)),
+    Cell("a2c", "MountainCar-v0", "a2c_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
+         dict(normalize=True, n_envs=16, ent_coef=0.0)),
+    Cell("trpo", "MountainCar-v0", "trpo_mountaincar.yaml", 10240, {"quick": 10240, "full": 100352},
+         dict(normalize=True, n_envs=2, n_steps=1024, n_critic_updates=20)),
+    Cell("reinforce", "MountainCar-v0", "reinforce_mountaincar.yaml", 10240, {"quick": 10240, "full": 307200}),
+    Cell("ppo", "Pendulum-v1", "ppo_pendulum.yaml", 20480, {"quick": 20480, "full": 102400},
+         dict(n_envs=4, n_steps=1024, gae_lambda=0.95, gamma=0.9, n_epochs=10, ent_coef=0.0, learning_rate=1e-3,
+              clip_range=0.2, use_sde=True, sde_sample_freq=4)),
+    Cell("a2c", "Pendulum-v1", "a2c_pendulum.yaml", 20480, {"quick": 20480, "full": 1003520},
+         dict(normalize=True, n_envs=8, ent_coef=0.0, max_grad_norm=0.5, n_steps=8, gae_lambda=0.9, vf_coef=0.4,
+              gamma=0.99, use_rms_prop=True, normalize_advantage=False, learning_rate=lin(7e-4), use_sde=True,
+              policy_kwargs=dict(log_std_init=-2, ortho_init=False))),
+    Cell("trpo", "Pendulum-v1", "trpo_pendulum.yaml", 20480, {"quick": 20480, "full": 102400},
+         dict(n_envs=2, n_steps=1024, gamma=0.9, n_critic_updates=15, use_sde=True, sde_sample_freq=4)),
+]
+SUITES = {
+    "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
+    "full": dict(cells=[c.name for c in CELLS], seeds=[0, 1, 2]),
+}
+
+
+@dataclass
+class Result:
+    cell: str
+    implementation: str
+    env_impl: str
+    seed: int
+    frames: int
+    fps: float  # training frames/s, evaluation excluded
+    collect_fps: float
+    update_ms_per_batch: float
+    steps_to_threshold: int | None
+    seconds_to_threshold: float | None
+    final_mean: float
+    final_std: float
+    peak_rss_mb: float
+    curve: list = field(default_factory=list)  # [(env steps, mean eval return)]
+
+
+def _first(curve, threshold):
+    return next(((s, t) for s, m, t in curve if m >= threshold), (None, None))
+
+
+def run_ours(cell: Cell, frames: int, seed: int) -> Result:
+    from pg_torchrl.config import load_config
+    from pg_torchrl.pipeline import Trainer
+
+    cfg = load_config(ROOT / "configs" / cell.config, [
+        "logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0", "eval.episodes=10",
+        f"collector.total_frames={frames}", f"seed={seed}",
+        f"eval.interval={cell.eval_every // _fpb(cell)}"])
+    trainer = Trainer(cfg, run_dir=tempfile.mkdtemp())
+    s = trainer.train()
+    h = trainer.history
+    train_seconds = s["frames"] / s["fps"]
+    batches = s["frames"] / cfg.collector.frames_per_batch
+    curve = [(f, r, t) for f, r, t in zip(h.eval_frames, h.eval_return, h.eval_seconds)]
+    steps, secs = _first(curve, THRESHOLDS[cell.env_id])
+    env_impl = "CartPoleVectorEnv (numpy)" if cell.env_id == "CartPole-v1" else "SyncVectorEnv"
+    return Result(cell.name, "pg_torchrl", env_impl, seed, s["frames"], s["fps"],
+                  s["frames"] / max(train_seconds - s["update_seconds"], 1e-9), 1e3 * s["update_seconds"] / batches,
+                  steps, secs, s["eval_return"], s["eval_return_std"], _peak_mb(), [c[:2] for c in curve])
+
+
+def _fpb(cell: Cell) -> int:
+    from pg_torchrl.config import load_config
+
+    return load_config(ROOT / "configs" / cell.config).collector.frames_per_batch
+
+
+def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    kwargs = dict(cell.sb3)
+    normalize, n_envs = kwargs.pop("normalize", False), kwargs.pop("n_envs")
+    for key, value in list(kwargs.items()):
+        if isinstance(value, dict) and "linear" in value:
+            kwargs[key] = (lambda start: (lambda remaining: remaining * start))(value["linear"])
+    if cell.algorithm == "trpo":
+        from sb3_contrib import TRPO as Algo
+    else:
+        from stable_baselines3 import A2C, PPO
+
+        Algo = PPO if cell.algorithm == "ppo" else A2C
+    env = make_vec_env(cell.env_id, n_envs=n_envs, seed=seed)
+    eval_env = make_vec_env(cell.env_id, n_envs=1, seed=seed + 10_000)
+    if normalize:
+        env = VecNormalize(env)
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
+    model = Algo("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+
+    class Clock(BaseCallback):
+        """Evaluations every ``eval_every`` steps with their time kept out; collection time per rollout."""
+
+        def __init__(self):
+            super().__init__()
+            self.curve, self.eval_time, self.collect_time, self.next = [], 0.0, 0.0, cell.eval_every
+
+        def _on_training_start(self):
+            self.start = time.perf_counter()
+
+        def _on_rollout_start(self):
+            self.rollout_start, self.eval_at_rollout_start = time.perf_counter(), self.eval_time
+
+        def _on_rollout_end(self):
+            self.collect_time += time.perf_counter() - self.rollout_start - (self.eval_time - self.eval_at_rollout_start)
+
+        def _on_step(self):
+            if self.num_timesteps >= self.next:
+                self.next += cell.eval_every
+                self.curve.append((self.num_timesteps, self.evaluate(), self.clock()))
+            return True
+
+        def clock(self):
+            return time.perf_counter() - self.start - self.eval_time
+
+        def evaluate(self):
+            t = time.perf_counter()
+            if normalize:
+                eval_env.obs_rms = env.obs_rms
+            mean, std = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
+            self.eval_time += time.perf_counter() - t
+            self.last_std = float(std)
+            return float(mean)
+
+    cb = Clock()
+    model.learn(total_timesteps=frames, callback=cb)
+    seconds = cb.clock()
+    final = cb.evaluate()
+    steps, secs = _first(cb.curve, THRESHOLDS[cell.env_id])
+    n_updates = max(frames / (n_envs * model.n_steps), 1)
+    name = "sb3-contrib 2.9" if cell.algorithm == "trpo" else "Stable-Baselines3 2.9"
+    return Result(cell.name, name, "DummyVecEnv" + (" + VecNormalize" if normalize else ""), seed, frames,
+                  frames / seconds, frames / max(cb.collect_time, 1e-9), 1e3 * (seconds - cb.collect_time) / n_updates,
+                  steps, secs, final, cb.last_std, _peak_mb(), [c[:2] for c in cb.curve])
+
+
+def run_torchrl_native(cell: Cell, frames: int, seed: int) -> Result:
+    from benchmarks.ppo_bench import torchrl_native
+
+    r = torchrl_native(frames, seed, cell.eval_every)
+    return Result(cell.name, "TorchRL-native", "SerialEnv(GymEnv)", seed, frames, r["fps"], float("nan"),
+                  float("nan"), r["steps"], r["seconds"], r["final"], float("nan"), _peak_mb(), [])
+
+
+RUNNERS = {"pg_torchrl": run_ours, "sb3": run_sb3, "torchrl_native": run_torchrl_native}
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+
+
+def _job(spec: str) -> None:
+    """Child process: run one (cell, implementation, seed) and print its Result as the last line."""
+    job = json.loads(spec)
+    torch.set_num_threads(1)
+    cell = next(c for c in CELLS if c.name == job["cell"])
+    result = RUNNERS[job["runner"]](cell, job["frames"], job["seed"])
+    print("RESULT " + json.dumps(asdict(result)), flush=True)
+
+
+def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
+    spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed})
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT, capture_output=True,
+                          text=True)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return Result(**json.loads(lines[-1][len("RESULT "):]))
+
+
+def _fmt(x, spec="{:.0f}"):
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else spec.format(x)
+
+
+def markdown(results: list[Result], suite: str) -> str:
+    """RL Zoo's table format: per (cell, implementation) the final evaluation return mean ± std over seeds,
+    the env steps per run, plus speed, steps/seconds to the threshold and peak memory."""
+    out = [f"| algorithm | env | implementation | env implementation | final eval return (mean ± std over seeds) | "
+           f"timesteps | frames/s | collection frames/s | update ms / batch | steps to threshold (median; reached) | "
+           f"seconds to threshold (median) | peak RSS MB |",
+           "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    keys = list(dict.fromkeys((r.cell, r.implementation) for r in results))
+    for cell, impl in keys:
+        rows = [r for r in results if (r.cell, r.implementation) == (cell, impl)]
+        finals = np.array([r.final_mean for r in rows])
+        reached = [r for r in rows if r.steps_to_threshold is not None]
+        steps = statistics.median([r.steps_to_threshold for r in reached]) if len(reached) * 2 > len(rows) else None
+        secs = statistics.median([r.seconds_to_threshold for r in reached]) if len(reached) * 2 > len(rows) else None
+        algo, env_id = cell.split("/")
+        out.append(
+            f"| {algo} | {env_id} | {impl} | {rows[0].env_impl} | {finals.mean():.1f} ± {finals.std():.1f} | "
+            f"{rows[0].frames} | {statistics.median(r.fps for r in rows):.0f} | "
+            f"{_fmt(statistics.median(r.collect_fps for r in rows))} | "
+            f"{_fmt(statistics.median(r.update_ms_per_batch for r in rows), '{:.1f}')} | "
+            f"{_fmt(steps)} ({len(reached)}/{len(rows)}) | {_fmt(secs, '{:.1f}')} | "
+            f"{statistics.median(r.peak_rss_mb for r in rows):.0f} |")
+    seeds = sorted({r.seed for r in results})
+    out.append(f"\n(suite `{suite}`, seeds {seeds}; the median steps/seconds to the threshold are shown when more "
+               "than half of the seeds reached it; std over seeds with ddof = 0.)")
+    return "\n".join(out)
+
+
+def plot(results: list[Result], path: Path) -> Path | None:
+    from pg_torchrl.plotting import plot_curves
+
+    cells = list(dict.fromkeys(r.cell for r in results))
+    path.mkdir(parents=True, exist_ok=True)
+    for cell in cells:
+        curves = {}
+        for r in results:
+            if r.cell == cell and r.curve:
+                curves.setdefault(r.implementation, []).append((np.array([c[0] for c in r.curve]),
+                                                                np.array([c[1] for c in r.curve])))
+        if curves:
+            longest = max(max(c[0][-1] for c in v) for v in curves.values())
+            first = min(min(c[0][0] for c in v) for v in curves.values())
+            plot_curves(curves, grid=np.linspace(first, longest, 100), path=path / f"{cell.replace('/', '_')}.png",
+                        title=f"{cell}: deterministic evaluation (mean, min–max over seeds)",
+                        ylabel="evaluation return (10 episodes)")
+    return path
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--suite", choices=list(SUITES), default="quick")
+    parser.add_argument("--cells", nargs="+", help="e.g. ppo/CartPole-v1 (default: the suite's)")
+    parser.add_argument("--seeds", type=int, nargs="+")
+    parser.add_argument("--peers", nargs="+", default=["sb3", "torchrl_native"], choices=["sb3", "torchrl_native"])
+    parser.add_argument("--frames", type=int, help="env steps per run for every cell (default: the suite's)")
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--plots", type=Path)
+    parser.add_argument("--job", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.job:
+        return _job(args.job)
+    suite = SUITES[args.suite]
+    names = args.cells or suite["cells"]
+    unknown = sorted(set(names) - {c.name for c in CELLS})
+    if unknown:
+        raise SystemExit(f"unknown cells {unknown}; known: {[c.name for c in CELLS]}")
+    cells = [c for c in CELLS if c.name in names]
+    seeds = args.seeds or suite["seeds"]
+    out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    results: list[Result] = []
+    start = time.perf_counter()
+    for cell in cells:
+        runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in args.peers else []) + \
+                  (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in args.peers else [])
+        for seed in seeds:
+            for runner in runners:  # interleaved within each seed
+                r = _spawn(cell, runner, args.frames or cell.frames[args.suite], seed)
+                results.append(r)
+                print(f"[{time.perf_counter() - start:6.0f} s] {cell.name} {r.implementation} seed {seed}: "
+                      f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
+                      f"{_fmt(r.steps_to_threshold)}", flush=True)
+                out_json.write_text(json.dumps([asdict(x) for x in results], indent=1))  # kept on interrupt
+    table = markdown(results, args.suite)
+    print("\n" + table)
+    if args.markdown:
+        args.markdown.write_text(table + "\n")
+    plot(results, args.plots or out_json.parent / f"{args.suite}_curves")
+    print(f"\nresults: {out_json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""The benchmark harness runs end to end on a tiny budget (ours always; the SB3 peer where the bench extra is
+installed), writes its JSON and prints the RL-Zoo-style table."""
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def harness(tmp_path, *args):
+    out = tmp_path / "results.json"
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--json", str(out), "--plots", str(tmp_path / "plots"),
+                           *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout, json.loads(out.read_text())
+
+
+def test_harness_ours_only(tmp_path):
+    stdout, results = harness(tmp_path, "--suite", "quick", "--cells", "reinforce/CartPole-v1", "--frames", "8000")
+    (r,) = results
+    assert r["implementation"] == "pg_torchrl" and r["frames"] == 8000 and r["fps"] > 0 and r["peak_rss_mb"] > 0
+    assert [c[0] for c in r["curve"]] == [8000]  # one evaluation every 8000 steps
+    assert "| reinforce | CartPole-v1 | pg_torchrl | CartPoleVectorEnv (numpy) |" in stdout
+    assert (tmp_path / "plots" / "reinforce_CartPole-v1.png").is_file()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None, reason="bench extra not installed")
+def test_harness_with_the_sb3_peer(tmp_path):
+    stdout, results = harness(tmp_path, "--suite", "quick", "--cells", "a2c/CartPole-v1", "--frames", "10000",
+                              "--peers", "sb3")
+    assert [r["implementation"] for r in results] == ["pg_torchrl", "Stable-Baselines3 2.9"]
+    assert all(r["frames"] == 10000 and len(r["curve"]) == 1 for r in results)
+    assert "| a2c | CartPole-v1 | Stable-Baselines3 2.9 | DummyVecEnv |" in stdout
