@@ -252,9 +252,9 @@ def _fmt(x, spec="{:.0f}"):
 def markdown(results: list[Result], suite: str) -> str:
     """RL Zoo's table format: per (cell, implementation) the final evaluation return mean ± std over seeds,
     the env steps per run, plus speed, steps/seconds to the threshold and peak memory."""
-    out = [f"| algorithm | env | implementation | env implementation | final eval return (mean ± std over seeds) | "
-           f"timesteps | frames/s | collection frames/s | update ms / batch | steps to threshold (median; reached) | "
-           f"seconds to threshold (median) | peak RSS MB |",
+    out = ["| algorithm | env | implementation | env implementation | final eval return (mean ± std over seeds) | "
+           "timesteps | frames/s | collection frames/s | update ms / batch | steps to threshold (median; reached) | "
+           "seconds to threshold (median) | peak RSS MB |",
            "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     keys = list(dict.fromkeys((r.cell, r.implementation) for r in results))
     for cell, impl in keys:
