@@ -108,7 +108,8 @@ class PPOConfig:
     target_kl: Optional[float] = None  # stop a batch's epochs once the KL estimate exceeds 1.5 · target_kl
     anneal_lr: bool = False  # learning rates × (1 − frames / total_frames)
     anneal_clip: bool = False  # ε × (1 − frames / total_frames)
-    recompute_advantage: bool = False  # re-estimate advantages before every epoch (default: once per batch)
+    recompute_advantage: bool = False  # re-estimate advantages before every epoch (default: once per batch);
+    # with clip_value, V_old is then the critic of the start of each epoch, not of collection time
 
 
 @dataclass
@@ -265,6 +266,10 @@ def validate(cfg: TrainConfig) -> None:
     _require(p.clip_value is None or cfg.model.critic, "ppo.clip_value", p.clip_value,
              "null unless model.critic is true (it clips the critic's loss)")
     _require(p.target_kl is None or p.target_kl > 0, "ppo.target_kl", p.target_kl, "a value > 0 or null")
+    _require(cfg.algorithm != "ppo" or cfg.optim.num_minibatches <= cfg.collector.frames_per_batch // 2,
+             "optim.num_minibatches", cfg.optim.num_minibatches,
+             f"at most collector.frames_per_batch // 2 = {cfg.collector.frames_per_batch // 2} for PPO (a minibatch "
+             "of one transition cannot be normalized)")
     needs_critic = cfg.estimator.name in ("n_step", "gae")
     _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")

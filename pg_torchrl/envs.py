@@ -186,7 +186,8 @@ class VectorGymEnv(EnvBase):
         hooks, compilation or native autoreset are in play."""
         d = self.__dict__
         if d.get("_compiled_step_and_maybe_reset") or d.get("_torchrl_native_autoreset") or \
-                self._post_step_mdp_hooks is not None or tensordict.device != self.device:
+                self._post_step_mdp_hooks is not None or self.run_type_checks or \
+                tensordict.device != self.device or "next" in tensordict.keys() or "_step" in tensordict.keys():
             return super().step_and_maybe_reset(tensordict)
         next_td = self._step(tensordict)
         tensordict.set("next", next_td)
@@ -195,10 +196,16 @@ class VectorGymEnv(EnvBase):
         done = next_td.get("done")
         if done.any():
             fresh = self._reset(TensorDict({"_reset": done}, batch_size=self.batch_size, device=self.device))
-            for key, value in fresh.items():
-                root.set(key, torch.where(done.expand_as(value) if value.ndim == done.ndim else
-                                          done.reshape(-1, *[1] * (value.ndim - 1)).expand_as(value),
-                                          value, root.get(key)))
+            if done.all():  # as EnvBase: a full reset updates the root, other keys kept
+                root.update(fresh)
+            else:  # as EnvBase's partial reset: reset rows take the reset values, other root keys 0 there
+                rows = done.reshape(-1)
+                for key in {*root.keys(True, True), *fresh.keys(True, True)}:
+                    old, new = root.get(key, None), fresh.get(key, None)
+                    ref = old if old is not None else new
+                    m = rows.reshape(-1, *[1] * (ref.ndim - 1))
+                    root.set(key, torch.where(m, new if new is not None else torch.zeros((), dtype=ref.dtype),
+                                              old if old is not None else torch.zeros((), dtype=ref.dtype)))
         return tensordict, root
 
     def _set_seed(self, seed: int | None) -> None:

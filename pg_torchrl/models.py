@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 import torch
 from torch import nn
-from tensordict.nn import InteractionType, TensorDictModule, interaction_type
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, TensorDictModule, interaction_type, skip_existing
 from torchrl.data import Bounded, Categorical as CategoricalSpec
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
@@ -60,11 +61,15 @@ class PolicyActor(ProbabilisticActor):
     MLP). Same keys, same values and the same random draws as the stock forward (tested); every other
     call (deterministic evaluation, ``get_dist`` in the losses) is the stock one."""
 
-    def forward(self, tensordict, tensordict_out=None, **kwargs):
+    def forward(self, *args, **kwargs):
         params_module, prob = self.module[0], self.module[-1]
         kind = interaction_type() or prob.default_interaction_type
-        if tensordict_out is not None or kwargs or kind is not InteractionType.RANDOM or not prob.return_log_prob:
-            return super().forward(tensordict, tensordict_out, **kwargs)
+        plain = (len(args) == 1 and not kwargs and isinstance(args[0], TensorDictBase) and len(self.module) == 2
+                 and type(params_module) is TensorDictModule and isinstance(params_module.in_keys, list)
+                 and not skip_existing())
+        if not plain or kind is not InteractionType.RANDOM or not prob.return_log_prob:
+            return super().forward(*args, **kwargs)  # the stock path (dispatch, skip_existing, tensordict_out)
+        tensordict = args[0]
         out = params_module.module(*(tensordict.get(k) for k in params_module.in_keys))
         for key, value in zip(params_module.out_keys, out if isinstance(out, tuple) else (out,)):
             tensordict.set(key, value)

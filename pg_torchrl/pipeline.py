@@ -73,7 +73,8 @@ def gradient_step(
     terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
     total = sum(terms.values())
     if not torch.isfinite(total):  # one check for all: a non-finite term makes the sum non-finite
-        name, value = next((k, v) for k, v in terms.items() if not torch.isfinite(v).all())
+        # the culprit term, or the sum itself when finite terms overflow together
+        name, value = next(((k, v) for k, v in terms.items() if not torch.isfinite(v).all()), ("the summed loss", total))
         raise NonFiniteLossError(
             f"{name} is {value.item()} at iteration {iteration}; stopped before the optimizer step, "
             "nothing of this iteration was saved"
@@ -249,7 +250,7 @@ class TRPOUpdater(Updater):
 class PPOUpdater(Updater):
     """PPO-clip (:class:`~pg_torchrl.objectives.PPOClipLoss`): estimate advantages and value targets once
     per collected batch (with ``ppo.recompute_advantage``, again before every epoch, with the critic as it
-    is then), then ``optim.epochs`` passes of ``optim.num_minibatches`` minibatches drawn without
+    is then — which also makes the clipped value loss's V_old that epoch's critic), then ``optim.epochs`` passes of ``optim.num_minibatches`` minibatches drawn without
     replacement from the ``ReplayBuffer``, one Adam step each (gradient clipping at ``optim.max_grad_norm``).
 
     Logged: the means of the loss terms and diagnostics over the last epoch's minibatches (over all steps
@@ -332,7 +333,7 @@ class PPOUpdater(Updater):
         finally:
             self.loss.diagnostics = True
         logs = {f"train/{k}": v / diag_steps for k, v in sums.items()}
-        logs.update({"train/grad_norm": grad_norms / max(steps, 1), "ppo/steps": float(steps),
+        logs.update({"train/grad_norm": grad_norms / steps if steps else math.nan, "ppo/steps": float(steps),
                      "ppo/early_stop": float(stopped), "ppo/clip_epsilon": self.loss.clip_epsilon,
                      "ppo/lr": self.optimizer.param_groups[0]["lr"]})
         if stopped:
@@ -389,8 +390,10 @@ class History:
 
     def seconds_to(self, threshold: float) -> float | None:
         """Training wall-clock (collection and updates; evaluations excluded) at the first evaluation whose
-        mean return is ≥ ``threshold`` (None: never)."""
-        return next((t for t, r in zip(self.eval_seconds, self.eval_return) if r >= threshold), None)
+        mean return is ≥ ``threshold`` (None: never, or not known: a run resumed from a checkpoint that did
+        not record training time)."""
+        t = next((t for t, r in zip(self.eval_seconds, self.eval_return) if r >= threshold), None)
+        return None if t is None or math.isnan(t) else t
 
     def first_reach(self, threshold: float) -> int | None:
         """Env steps at the first evaluation whose mean return is ≥ ``threshold`` (None: never)."""
@@ -498,8 +501,10 @@ class Trainer:
             return
         self.updater.load_state_dict(state["updater"])
         self.iteration, self.frames = state["iteration"], state["frames"]
-        self.seconds = state.get("seconds", 0.0)
+        self.seconds = state.get("seconds", math.nan)  # NaN: a checkpoint from before training time was kept
         self.history = History(**state["history"])
+        missing = len(self.history.eval_return) - len(self.history.eval_seconds)
+        self.history.eval_seconds = [math.nan] * missing + self.history.eval_seconds
         torch.set_rng_state(state["torch_rng"])
 
     def checkpoint(self) -> Path:
@@ -538,7 +543,7 @@ class Trainer:
         last_return = float("nan")
         update_seconds, start_frames, consistent = 0.0, self.frames, True
         start = time.perf_counter()
-        seconds_before = self.seconds
+        run_seconds = 0.0  # this call's share of self.seconds
         tick = start  # self.seconds counts collection and updates, not evaluations or checkpoints
         try:
             for batch in collector if remaining > 0 else ():  # [B, T]
@@ -553,8 +558,9 @@ class Trainer:
                 self.iteration, self.frames, consistent = self.iteration + 1, self.frames + n, True
                 now = time.perf_counter()
                 update_seconds += now - t_update
+                run_seconds += now - tick
                 self.seconds += now - tick
-                fps = (self.frames - start_frames) / (self.seconds - seconds_before)
+                fps = (self.frames - start_frames) / run_seconds
                 self.history.frames.append(self.frames)
                 self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
                 logs.update({"train/episode_return": batch_return, "train/fps": fps})
@@ -593,7 +599,7 @@ class Trainer:
             "train_seconds": train_seconds,
             "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
             # training frames/s: collection and updates, evaluations and checkpoints excluded
-            "fps": (self.frames - start_frames) / max(self.seconds - seconds_before, 1e-9),
+            "fps": (self.frames - start_frames) / max(run_seconds, 1e-9),
             "run_dir": str(self.run_dir),
             "checkpoint": str(ckpt),
             "learning_curve": str(png),

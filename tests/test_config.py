@@ -59,6 +59,15 @@ def test_errors_name_the_key(override, match):
         load_config(BASE, [override])
 
 
+@pytest.mark.parametrize("override,match", [
+    ("ppo.clip_epsilon=1.0", "ppo.clip_epsilon"), ("ppo.target_kl=0.0", "ppo.target_kl"),
+    ("optim.num_minibatches=200", "optim.num_minibatches"), ("model.init=xavier", "model.init"),
+    ("model.critic=false", "model.critic")])
+def test_ppo_errors_name_the_key(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(BASE.parent / "ppo_cartpole.yaml", [override])
+
+
 def test_unknown_key_in_file(tmp_path):
     p = tmp_path / "bad.yaml"
     p.write_text("algorithm: reinforce\nenv:\n  idd: CartPole-v1\n")

@@ -146,3 +146,32 @@ def test_fast_step_and_maybe_reset_equals_the_stock_method(env_id, monkeypatch):
         assert set(a.keys(True, True)) == set(b.keys(True, True))
         for key in a.keys(True, True):
             torch.testing.assert_close(a[key], b[key], msg=str(key))
+
+
+@pytest.mark.parametrize("env_id,steps", [("CartPole-v1", 40), ("MountainCar-v0", 410)])
+def test_fast_reset_treats_other_root_keys_as_the_stock_method(env_id, steps):
+    """CartPole's envs end at different steps (partial resets: other root keys are zeroed in the reset rows),
+    MountainCar's all truncate at step 200 together (a full reset: other keys are kept)."""
+    from torchrl.envs import EnvBase
+
+    def step_with_extra(stock: bool):
+        env = make_env(env_id, 4, seed=0)
+        step = (lambda td: EnvBase.step_and_maybe_reset(env, td)) if stock else env.step_and_maybe_reset
+        td = env.reset()
+        roots = []
+        for _ in range(steps):
+            td.set("action", torch.ones(4, dtype=torch.int64))  # CartPole: always push right, episodes end early
+            td.set("extra", torch.full((4,), 9.0))
+            _, td = step(td)
+            roots.append(td.clone())
+        return roots
+
+    stock, fast = step_with_extra(True), step_with_extra(False)
+    if env_id == "CartPole-v1":  # a partial reset happened
+        assert any((r["extra"] == 0).any() and (r["extra"] == 9).any() for r in stock)
+    else:  # only full resets, which keep the key
+        assert sum(bool(r["step_count"].eq(0).all()) for r in stock) == 2 and all((r["extra"] == 9).all() for r in stock)
+    for a, b in zip(stock, fast):
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in a.keys(True, True):
+            torch.testing.assert_close(a[key], b[key], msg=str(key))

@@ -1,5 +1,6 @@
 """The pipeline and the CLI end to end on tiny budgets; failure paths; a CartPole learning test."""
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -125,6 +126,28 @@ def test_gradient_step_refuses_non_finite_terms():
     with pytest.raises(NonFiniteLossError, match="loss_critic is inf at iteration 7"):
         gradient_step(losses, opt, [p], 1.0, 7)
     assert torch.equal(p.data, torch.ones(3))
+
+
+def test_gradient_step_names_the_sum_when_finite_terms_overflow():
+    from tensordict import TensorDict
+
+    p = torch.nn.Parameter(torch.ones(1))
+    losses = TensorDict({"loss_objective": p.sum() * 3e38, "loss_critic": p.sum() * 3e38}, [])
+    with pytest.raises(NonFiniteLossError, match="the summed loss is inf"):
+        gradient_step(losses, torch.optim.Adam([p]), [p], 1.0, 1)
+
+
+def test_resume_of_a_checkpoint_without_training_time(tmp_path):
+    trainer = Trainer(tiny(tmp_path))
+    trainer.train()
+    state = trainer.state_dict()
+    del state["seconds"]
+    state["history"]["eval_seconds"] = []  # as written before training time was kept
+    resumed = Trainer(tiny(tmp_path))
+    resumed.load_state_dict(state)
+    h = resumed.history
+    assert len(h.eval_seconds) == len(h.eval_return) and all(math.isnan(t) for t in h.eval_seconds)
+    assert h.seconds_to(-1e9) is None and h.first_reach(-1e9) is not None  # time unknown, steps known
 
 
 def test_interrupted_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):

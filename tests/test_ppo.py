@@ -1,5 +1,6 @@
 """PPOClipLoss: where the clip stops the gradient, r = 1 at θ_old, value clipping, parity with TorchRL's
 ClipPPOLoss; the PPO update rule (KL early stopping, annealing, advantage recomputation); learning."""
+import math
 from pathlib import Path
 
 import pytest
@@ -201,6 +202,14 @@ def test_kl_early_stopping_stops_before_the_step(tmp_path):
     updater, _, batch = updater_and_batch(cfg)
     logs = updater(batch, 1)
     assert logs["ppo/steps"] == 12 and logs["ppo/early_stop"] == 0.0
+
+
+def test_an_early_stop_before_any_step_logs_no_gradient_norm(tmp_path):
+    cfg = ppo_config(tmp_path, "optim.epochs=2", "ppo.target_kl=0.01")
+    updater, _, batch = updater_and_batch(cfg)
+    batch.set("action_log_prob", batch["action_log_prob"] - 0.5)  # π_old ≠ πθ: KL > 1.5 · 0.01 at once
+    logs = updater(batch, 1)
+    assert logs["ppo/steps"] == 0 and logs["ppo/early_stop"] == 1.0 and math.isnan(logs["train/grad_norm"])
 
 
 def test_linear_annealing_of_lr_and_clip(tmp_path):
