@@ -307,10 +307,19 @@ def main(argv=None):
     parser.add_argument("--json", type=Path)
     parser.add_argument("--markdown", type=Path)
     parser.add_argument("--plots", type=Path)
+    parser.add_argument("--from-json", type=Path, help="only render the table and curves of saved results")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.job:
         return _job(args.job)
+    if args.from_json:
+        results = [Result(**r) for r in json.loads(args.from_json.read_text())]
+        table = markdown(results, args.suite)
+        print(table)
+        if args.markdown:
+            args.markdown.write_text(table + "\n")
+        plot(results, args.plots or args.from_json.parent / f"{args.suite}_curves")
+        return None
     suite = SUITES[args.suite]
     names = args.cells or suite["cells"]
     unknown = sorted(set(names) - {c.name for c in CELLS})
