@@ -40,7 +40,6 @@ Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, < 1 min, outputs to a temp dir) | 
 """
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
+from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, load_config
 from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.envs import make_env
@@ -357,18 +357,7 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
 
 
 def main() -> None:
-    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
-    if name not in BUDGETS:
-        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(BUDGETS)}")
-    budget = BUDGETS[name]
-    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
-    if out:
-        out_dir = Path(out)
-    elif name == "full":
-        out_dir = ROOT / "docs" / "figures"
-    else:
-        out_dir = Path(tempfile.mkdtemp(prefix="pg_torchrl_tutorial01_"))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    name, budget, out_dir = budget_and_output(BUDGETS, "01")
     print(f"# Tutorial 1 — REINFORCE: full return vs reward-to-go (budget={name}, figures in {out_dir})\n")
     start = time.perf_counter()
     check_kernels()

@@ -77,7 +77,6 @@ Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, < 1 min, outputs to a temp dir) | 
 from __future__ import annotations
 
 import math
-import os
 import tempfile
 import time
 from dataclasses import dataclass
@@ -89,6 +88,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
@@ -624,18 +624,7 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
 
 
 def main() -> None:
-    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
-    if name not in BUDGETS:
-        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(BUDGETS)}")
-    budget = BUDGETS[name]
-    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
-    if out:
-        out_dir = Path(out)
-    elif name == "full":
-        out_dir = ROOT / "docs" / "figures"
-    else:
-        out_dir = Path(tempfile.mkdtemp(prefix="pg_torchrl_tutorial02_"))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    name, budget, out_dir = budget_and_output(BUDGETS, "02")
     print(f"# Tutorial 2 — A2C: the bias–variance trade-off of n (budget={name}, figures in {out_dir})\n")
     start = time.perf_counter()
     check_kernels()

@@ -56,7 +56,6 @@ Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, < 1 min, outputs to a temp dir) | 
 """
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from dataclasses import dataclass
@@ -68,6 +67,7 @@ from tensordict import TensorDictBase
 from torch.nn.utils import parameters_to_vector
 from torchrl.collectors import Collector
 
+from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
 from pg_torchrl.envs import make_env
 from pg_torchrl.optim import trust_region_step
@@ -297,18 +297,7 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
 
 
 def main() -> None:
-    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
-    if name not in BUDGETS:
-        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(BUDGETS)}")
-    budget = BUDGETS[name]
-    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
-    if out:
-        out_dir = Path(out)
-    elif name == "full":
-        out_dir = ROOT / "docs" / "figures"
-    else:
-        out_dir = Path(tempfile.mkdtemp(prefix="pg_torchrl_tutorial03_"))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    name, budget, out_dir = budget_and_output(BUDGETS, "03")
     print(f"# Tutorial 3 — TRPO vs A2C vs REINFORCE on MountainCar-v0 (budget={name}, figures in {out_dir})\n")
     start = time.perf_counter()
     bases = {k: load_config(path, QUIET) for k, path in CONFIGS.items()}  # read once

@@ -53,6 +53,7 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
+from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
 from pg_torchrl.objectives.ppo import normalize_minibatch_advantage
 from pg_torchrl.pipeline import History, Trainer
@@ -223,21 +224,10 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
 
 
 def main() -> None:
-    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
-    if name not in BUDGETS:
-        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(BUDGETS)}")
-    budget = BUDGETS[name]
+    name, budget, out_dir = budget_and_output(BUDGETS, "04")
     workers = int(os.environ.get("PG_TORCHRL_TUTORIAL_WORKERS", "1"))
     if workers < 1:
         raise SystemExit(f"PG_TORCHRL_TUTORIAL_WORKERS={workers}: expected an integer >= 1")
-    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
-    if out:
-        out_dir = Path(out)
-    elif name == "full":
-        out_dir = ROOT / "docs" / "figures"
-    else:
-        out_dir = Path(tempfile.mkdtemp(prefix="pg_torchrl_tutorial04_"))
-    out_dir.mkdir(parents=True, exist_ok=True)
     print(f"# Tutorial 4 — PPO vs TRPO vs A2C vs REINFORCE on MountainCar-v0 (budget={name}, figures in {out_dir})\n")
     start = time.perf_counter()
     bases = {k: load_config(path, QUIET) for k, path in CONFIGS.items()}  # read once

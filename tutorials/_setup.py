@@ -1,0 +1,28 @@
+"""What every tutorial reads from its environment: the budget and where its figures go.
+
+    PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI) | full (default)
+    PG_TORCHRL_TUTORIAL_OUT=<dir>   figures' directory (default: docs/figures/ for full, a temp dir for tiny)
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def budget_and_output(budgets: dict, tutorial: str):
+    """``(budget name, budget, figures directory)``, the directory created."""
+    name = os.environ.get("PG_TORCHRL_TUTORIAL_BUDGET", "full")
+    if name not in budgets:
+        raise SystemExit(f"PG_TORCHRL_TUTORIAL_BUDGET={name!r}: expected one of {sorted(budgets)}")
+    out = os.environ.get("PG_TORCHRL_TUTORIAL_OUT")
+    if out:
+        out_dir = Path(out)
+    elif name == "full":
+        out_dir = ROOT / "docs" / "figures"
+    else:
+        out_dir = Path(tempfile.mkdtemp(prefix=f"pg_torchrl_tutorial{tutorial}_"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return name, budgets[name], out_dir
