@@ -118,10 +118,11 @@ def run_ours(cell: Cell, frames: int, seed: int) -> Result:
     from pg_torchrl.config import load_config
     from pg_torchrl.pipeline import Trainer
 
-    cfg = load_config(ROOT / "configs" / cell.config, [
+    path = ROOT / "configs" / cell.config
+    fpb = load_config(path).collector.frames_per_batch
+    cfg = load_config(path, [
         "logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0", "eval.episodes=10",
-        f"collector.total_frames={frames}", f"seed={seed}",
-        f"eval.interval={cell.eval_every // _fpb(cell)}"])
+        f"collector.total_frames={frames}", f"seed={seed}", f"eval.interval={cell.eval_every // fpb}"])
     trainer = Trainer(cfg, run_dir=tempfile.mkdtemp())
     s = trainer.train()
     h = trainer.history
@@ -133,12 +134,6 @@ def run_ours(cell: Cell, frames: int, seed: int) -> Result:
     return Result(cell.name, "pg_torchrl", env_impl, seed, s["frames"], s["fps"],
                   s["frames"] / max(train_seconds - s["update_seconds"], 1e-9), 1e3 * s["update_seconds"] / batches,
                   steps, secs, s["eval_return"], s["eval_return_std"], _peak_mb(), [c[:2] for c in curve])
-
-
-def _fpb(cell: Cell) -> int:
-    from pg_torchrl.config import load_config
-
-    return load_config(ROOT / "configs" / cell.config).collector.frames_per_batch
 
 
 def run_sb3(cell: Cell, frames: int, seed: int) -> Result:

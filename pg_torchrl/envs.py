@@ -199,13 +199,11 @@ class VectorGymEnv(EnvBase):
             if done.all():  # as EnvBase: a full reset updates the root, other keys kept
                 root.update(fresh)
             else:  # as EnvBase's partial reset: reset rows take the reset values, other root keys 0 there
-                rows = done.reshape(-1)
-                for key in {*root.keys(True, True), *fresh.keys(True, True)}:
-                    old, new = root.get(key, None), fresh.get(key, None)
-                    ref = old if old is not None else new
-                    m = rows.reshape(-1, *[1] * (ref.ndim - 1))
-                    root.set(key, torch.where(m, new if new is not None else torch.zeros((), dtype=ref.dtype),
-                                              old if old is not None else torch.zeros((), dtype=ref.dtype)))
+                rows = done.reshape(-1)  # (every key of `fresh` is in `root`: both hold the next step's keys)
+                for key in root.keys(True, True):
+                    old, new = root.get(key), fresh.get(key, None)
+                    new = torch.zeros((), dtype=old.dtype) if new is None else new
+                    root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
         return tensordict, root
 
     def _set_seed(self, seed: int | None) -> None:
