@@ -14,7 +14,7 @@ curves with the seed spread to ``--plots``.
 
 Settings: ours are the configs named per cell (``configs/``); the peers use RL Zoo's published
 hyperparameters for that (algorithm, env) (rl-baselines3-zoo ``hyperparams/{ppo,a2c,trpo}.yml``), with
-VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum) run with gSDE on the SB3 side,
+VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum, MountainCarContinuous) run with gSDE on the SB3 side,
 which pg_torchrl does not have. REINFORCE has no SB3 peer. Every table row names its env implementation:
 ours steps gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a
 ``SyncVectorEnv`` otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of
@@ -85,6 +85,18 @@ CELLS = [
               policy_kwargs=dict(log_std_init=-2, ortho_init=False))),
     Cell("trpo", "Pendulum-v1", "trpo_pendulum.yaml", 20480, {"quick": 20480, "full": 102400},
          dict(n_envs=2, n_steps=1024, gamma=0.9, n_critic_updates=15, use_sde=True, sde_sample_freq=4)),
+    Cell("reinforce", "Pendulum-v1", "reinforce_pendulum.yaml", 20000, {"quick": 20000, "full": 200000}),
+    Cell("ppo", "MountainCarContinuous-v0", "ppo_mountaincar_continuous.yaml", 4096, {"quick": 4096, "full": 20480},
+         dict(normalize=True, n_envs=1, batch_size=256, n_steps=8, gamma=0.9999, learning_rate=7.77e-5,
+              ent_coef=0.00429, clip_range=0.1, n_epochs=10, gae_lambda=0.9, max_grad_norm=5, vf_coef=0.19,
+              use_sde=True, policy_kwargs=dict(log_std_init=-3.29, ortho_init=False))),
+    Cell("a2c", "MountainCarContinuous-v0", "a2c_mountaincar_continuous.yaml", 10000, {"quick": 10000, "full": 100000},
+         dict(normalize=True, n_envs=4, n_steps=100, ent_coef=0.0, use_sde=True, sde_sample_freq=16,
+              policy_kwargs=dict(log_std_init=0.0, ortho_init=False))),
+    Cell("trpo", "MountainCarContinuous-v0", "trpo_mountaincar_continuous.yaml", 10240, {"quick": 10240,
+         "full": 51200}, dict(normalize=True, n_envs=2, use_sde=True, sde_sample_freq=4)),
+    Cell("reinforce", "MountainCarContinuous-v0", "reinforce_mountaincar_continuous.yaml", 10240,
+         {"quick": 10240, "full": 102400}),
 ]
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
@@ -200,8 +212,7 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
     final = cb.evaluate()
     steps, secs = _first(cb.curve, THRESHOLDS[cell.env_id])
     n_updates = max(frames / (n_envs * model.n_steps), 1)
-    name = "sb3-contrib 2.9" if cell.algorithm == "trpo" else "Stable-Baselines3 2.9"
-    return Result(cell.name, name, "DummyVecEnv" + (" + VecNormalize" if normalize else ""), seed, frames,
+    return Result(cell.name, implementation(cell, "sb3"), "DummyVecEnv" + (" + VecNormalize" if normalize else ""), seed, frames,
                   frames / seconds, frames / max(cb.collect_time, 1e-9), 1e3 * (seconds - cb.collect_time) / n_updates,
                   steps, secs, final, cb.last_std, _peak_mb(), [c[:2] for c in cb.curve])
 
@@ -210,11 +221,18 @@ def run_torchrl_native(cell: Cell, frames: int, seed: int) -> Result:
     from benchmarks.ppo_bench import torchrl_native
 
     r = torchrl_native(frames, seed, cell.eval_every)
-    return Result(cell.name, "TorchRL-native", "SerialEnv(GymEnv)", seed, frames, r["fps"], float("nan"),
+    return Result(cell.name, implementation(cell, "torchrl_native"), "SerialEnv(GymEnv)", seed, frames, r["fps"], float("nan"),
                   float("nan"), r["steps"], r["seconds"], r["final"], float("nan"), _peak_mb(), [])
 
 
 RUNNERS = {"pg_torchrl": run_ours, "sb3": run_sb3, "torchrl_native": run_torchrl_native}
+
+
+def implementation(cell: Cell, runner: str) -> str:
+    """The name a runner's results carry in the table (and by which ``--resume`` recognizes them)."""
+    if runner == "sb3":
+        return "sb3-contrib 2.9" if cell.algorithm == "trpo" else "Stable-Baselines3 2.9"
+    return {"pg_torchrl": "pg_torchrl", "torchrl_native": "TorchRL-native"}[runner]
 
 
 def _peak_mb() -> float:
@@ -303,6 +321,8 @@ def main(argv=None):
     parser.add_argument("--markdown", type=Path)
     parser.add_argument("--plots", type=Path)
     parser.add_argument("--from-json", type=Path, help="only render the table and curves of saved results")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the runs already saved in the JSON file and run only the missing ones")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.job:
@@ -325,13 +345,26 @@ def main(argv=None):
     out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     results: list[Result] = []
+    if args.resume and out_json.exists():
+        results = [Result(**r) for r in json.loads(out_json.read_text())]
+        print(f"resuming: {len(results)} runs kept from {out_json}", flush=True)
+    done = {(r.cell, r.implementation, r.seed, r.frames) for r in results}
+    failures: list[str] = []
     start = time.perf_counter()
-    for cell in cells:
-        runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in args.peers else []) + \
-                  (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in args.peers else [])
-        for seed in seeds:
+    for seed in seeds:  # seed-major: an interrupted suite leaves whole seeds behind
+        for cell in cells:
+            runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in args.peers else []) + \
+                      (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in args.peers else [])
+            frames = args.frames or cell.frames[args.suite]
             for runner in runners:  # interleaved within each seed
-                r = _spawn(cell, runner, args.frames or cell.frames[args.suite], seed)
+                if (cell.name, implementation(cell, runner), seed, frames) in done:
+                    continue
+                try:
+                    r = _spawn(cell, runner, frames, seed)
+                except RuntimeError as err:  # keep going; the run stays missing for --resume
+                    failures.append(str(err))
+                    print(f"FAILED: {err}", file=sys.stderr, flush=True)
+                    continue
                 results.append(r)
                 print(f"[{time.perf_counter() - start:6.0f} s] {cell.name} {r.implementation} seed {seed}: "
                       f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
@@ -343,6 +376,9 @@ def main(argv=None):
         args.markdown.write_text(table + "\n")
     plot(results, args.plots or out_json.parent / f"{args.suite}_curves")
     print(f"\nresults: {out_json}")
+    if failures:
+        raise SystemExit(f"{len(failures)} run(s) failed (rerun with --resume to fill them in):\n" +
+                         "\n".join(f.splitlines()[0] for f in failures))
 
 
 if __name__ == "__main__":

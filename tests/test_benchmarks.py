@@ -35,3 +35,12 @@ def test_harness_with_the_sb3_peer(tmp_path):
     assert [r["implementation"] for r in results] == ["pg_torchrl", "Stable-Baselines3 2.9"]
     assert all(r["frames"] == 10000 and len(r["curve"]) == 1 for r in results)
     assert "| a2c | CartPole-v1 | Stable-Baselines3 2.9 | DummyVecEnv |" in stdout
+
+
+def test_resume_keeps_saved_runs_and_fills_in_the_missing_ones(tmp_path):
+    args = ("--suite", "quick", "--cells", "reinforce/CartPole-v1", "--frames", "8000")
+    _, first = harness(tmp_path, *args, "--seeds", "0")
+    stdout, both = harness(tmp_path, *args, "--seeds", "0", "1", "--resume")
+    assert "resuming: 1 runs kept" in stdout
+    assert [r["seed"] for r in both] == [0, 1]
+    assert both[0] == first[0]  # kept as saved, not rerun (a rerun's timings would differ)

@@ -1,0 +1,46 @@
+# PPO-clip on MountainCarContinuous-v0 (force in [-1, 1]; +100 at the flag minus 0.1·Σa² per episode): a
+# TanhNormal policy with state-independent log-std (initialized at 0), observation normalization,
+# orthogonal init, no shaping; RL Zoo's 20k-step budget. (RL Zoo's own settings — 1 env, 8-step rollouts,
+# gSDE — lean on gSDE; ours are the CleanRL/SB3 defaults with 8 envs.) Measured: ≥ 90 at 10k steps (seed
+# 0), 20k (seed 1), 12k (seed 2). The energy shaping (env.shaping=energy, scale 30) made seed 0 settle on doing
+# nothing (−0.0 over 100k steps), so it is off.
+algorithm: ppo
+seed: 0
+env:
+  id: MountainCarContinuous-v0
+  num_envs: 8
+  normalize_obs: true
+collector:
+  frames_per_batch: 2048
+  total_frames: 20480
+estimator:
+  name: gae
+  gamma: 0.99
+  lmbda: 0.95
+  normalize_advantage: false
+model:
+  hidden_sizes: [64, 64]
+  activation: tanh
+  critic: true
+  continuous_distribution: tanh_normal
+  init_log_std: 0.0
+  init: orthogonal
+loss:
+  entropy_coeff: 0.0
+  critic_coeff: 0.5
+ppo:
+  clip_epsilon: 0.2
+  normalize_advantage: true
+optim:
+  lr: 3.0e-4
+  critic_lr: 3.0e-4
+  eps: 1.0e-5
+  max_grad_norm: 0.5
+  epochs: 10
+  num_minibatches: 32
+eval:
+  interval: 2
+  episodes: 10
+logger:
+  backend: csv
+  checkpoint_interval: 10

@@ -1,0 +1,33 @@
+# REINFORCE with reward-to-go on MountainCarContinuous-v0: TanhNormal policy with state-independent
+# log-std, observation normalization, no critic, standardized advantages, no shaping. Does not solve it:
+# seed 0 drifts to doing nothing (−0.0 … −1.3 over 100k steps; also with 8000-step batches of whole
+# episodes, lr 3e-3 or orthogonal init) — the action cost is felt every step, the flag rarely; PPO, TRPO and
+# A2C with a critic find it within 10–20k steps (configs/*_mountaincar_continuous.yaml).
+algorithm: reinforce
+seed: 0
+env:
+  id: MountainCarContinuous-v0
+  num_envs: 8
+  normalize_obs: true
+collector:
+  frames_per_batch: 2048
+  total_frames: 102400
+estimator:
+  name: reward_to_go
+  gamma: 0.99
+  normalize_advantage: true
+model:
+  hidden_sizes: [64, 64]
+  activation: tanh
+  critic: false
+  continuous_distribution: tanh_normal
+  init_log_std: 0.0
+optim:
+  lr: 1.0e-3
+  max_grad_norm: 1.0
+eval:
+  interval: 5
+  episodes: 10
+logger:
+  backend: csv
+  checkpoint_interval: 10
