@@ -126,6 +126,10 @@ class VectorGymEnv(EnvBase):
         self._return = np.zeros(n, dtype=np.float64)
         self._length = np.zeros(n, dtype=np.int64)
         self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
+        space = vec_env.single_action_space
+        # continuous actions are clipped to the box before the env sees them (an unsquashed Normal sample may
+        # leave it); the batch keeps the sampled action, whose log-probability the losses use
+        self._bounds = None if self._discrete else (space.low, space.high)
 
     def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
         te = torch.as_tensor(terminated, dtype=torch.bool).reshape(-1, 1)
@@ -163,7 +167,7 @@ class VectorGymEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
         if not self._discrete:
-            action = action.astype(self.vec_env.single_action_space.dtype)
+            action = np.clip(action, *self._bounds).astype(self.vec_env.single_action_space.dtype, copy=False)
         obs, reward, terminated, truncated, _ = self.vec_env.step(action)
         self._return += reward
         self._length += 1
@@ -231,7 +235,7 @@ def make_env(
     ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
     envs). ``"episode_reward"`` is always the true, unshaped return.
 
-    ``backend`` (how the envs are batched; measured in ``benchmarks/a2c_fps.py``):
+    ``backend`` (how the envs are batched; measured by ``python -m benchmarks.profile backends``):
 
     - ``"vector"`` (default, the fastest here): :class:`VectorGymEnv`, gymnasium's vector env in this
       process — numpy-vectorized for CartPole.

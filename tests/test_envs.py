@@ -175,3 +175,25 @@ def test_fast_reset_treats_other_root_keys_as_the_stock_method(env_id, steps):
         assert set(a.keys(True, True)) == set(b.keys(True, True))
         for key in a.keys(True, True):
             torch.testing.assert_close(a[key], b[key], msg=str(key))
+
+
+def test_continuous_actions_are_clipped_to_the_box_before_the_env_steps():
+    """An unsquashed Normal sample may leave the action box: the env receives it clipped (as SB3 does), the
+    batch keeps the sampled value (its log-probability is what the losses use)."""
+    class Echo(gym.Env):  # observes the action it was given
+        observation_space = gym.spaces.Box(-10.0, 10.0, (1,), np.float32)
+        action_space = gym.spaces.Box(-2.0, 1.0, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            return np.asarray(action, np.float32).copy(), 0.0, False, False, {}
+
+    env = VectorGymEnv(gym.vector.SyncVectorEnv([Echo, Echo, Echo], autoreset_mode=gym.vector.AutoresetMode.DISABLED))
+    td = env.reset()
+    td["action"] = torch.tensor([[5.0], [-7.0], [0.5]])
+    out, _ = env.step_and_maybe_reset(td)
+    assert out["next", "observation"].flatten().tolist() == [1.0, -2.0, 0.5]
+    assert out["action"].flatten().tolist() == [5.0, -7.0, 0.5]
