@@ -218,11 +218,12 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
 
 
 def run_torchrl_native(cell: Cell, frames: int, seed: int) -> Result:
-    from benchmarks.ppo_bench import torchrl_native
+    from benchmarks.peers import torchrl_native_ppo
 
-    r = torchrl_native(frames, seed, cell.eval_every)
-    return Result(cell.name, implementation(cell, "torchrl_native"), "SerialEnv(GymEnv)", seed, frames, r["fps"], float("nan"),
-                  float("nan"), r["steps"], r["seconds"], r["final"], float("nan"), _peak_mb(), [])
+    r = torchrl_native_ppo(frames, seed, cell.eval_every, THRESHOLDS[cell.env_id])
+    return Result(cell.name, implementation(cell, "torchrl_native"), "SerialEnv(GymEnv)", seed, frames, r["fps"],
+                  float("nan"), float("nan"), r["steps"], r["seconds"], r["final"], float("nan"), _peak_mb(),
+                  r["curve"])
 
 
 RUNNERS = {"pg_torchrl": run_ours, "sb3": run_sb3, "torchrl_native": run_torchrl_native}

@@ -1,6 +1,6 @@
 # TRPO on MountainCar-v0 with potential-based height shaping (pg_torchrl.shaping) and observation
 # normalization; evaluation reports the true, unshaped return. Not tuned yet, and not reliably solving
-# (≥ −110): within 100k frames no seed of 0–2 (benchmarks/trpo_bench.py --part mountaincar), within 307k
+# (≥ −110): within 100k frames no seed of 0–2 (docs/benchmarks.md), within 307k
 # one seed of 4 (tutorials/03_trpo_mountaincar.py). sb3-contrib with RL Zoo's settings solves it in ~50–80k.
 # Without the shaping (env.shaping=none, observation normalization kept) it measured better: ≥ −110 in 3 of 3
 # seeds, at 92k / 123k / 174k steps (tutorials/04_ppo_mountaincar.py, docs/ppo_mountaincar.md). The shaping

@@ -44,3 +44,19 @@ def test_resume_keeps_saved_runs_and_fills_in_the_missing_ones(tmp_path):
     assert "resuming: 1 runs kept" in stdout
     assert [r["seed"] for r in both] == [0, 1]
     assert both[0] == first[0]  # kept as saved, not rerun (a rerun's timings would differ)
+
+
+def test_profile_overhead_prints_both_rows_with_their_ratios():
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.profile", "overhead", "--rounds", "1"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = {line.split("|")[1].strip(): line for line in proc.stdout.splitlines() if line.startswith("| ")}
+    for name in ("collector step (8 envs)", "PPO minibatch step (256)"):
+        ours, plain, ratio = (float(x.strip().rstrip("×")) for x in rows[name].split("|")[2:5])
+        assert ours > 0 and plain > 0 and abs(ratio - ours / plain) < 0.01 + 1e-3 * ratio
+
+
+def test_profile_rejects_an_unknown_part():
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.profile", "nope"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2 and "unknown parts ['nope']" in proc.stderr

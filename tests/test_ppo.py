@@ -253,7 +253,7 @@ def test_ppo_config_trains_continuous_and_shared(tmp_path):
 
 def test_ppo_learns_cartpole(tmp_path):
     """RL Zoo's settings (configs/ppo_cartpole.yaml), 40k of its 100k steps: ≥ 400 deterministic return
-    (measured: 500 at 15k steps for seed 0; benchmarks/ppo_bench.py has all seeds)."""
+    (measured: 500 at 15k steps for seed 0; ``python -m benchmarks.run --suite full`` has three)."""
     cfg = load_config(CONFIGS / "ppo_cartpole.yaml", [
         "collector.total_frames=40960", "eval.interval=0", "logger.checkpoint_interval=0", "logger.backend=none",
         "logger.progress=false", f"logger.run_dir={tmp_path}"])

@@ -1,0 +1,248 @@
+"""Where the time goes: pg_torchrl's pieces against the plain loops (or the peer's pieces) that do the same
+work, rounds interleaved within one run. The head-to-head training runs live in ``benchmarks/run.py``; these
+are the measurements behind its "what remains and why".
+
+    python -m benchmarks.profile                      # every part
+    python -m benchmarks.profile overhead trpo-update # some parts
+
+Parts (1 torch thread, CartPole-v1):
+  overhead     one Collector step of 8 envs and one PPO minibatch step (256) against a plain gymnasium +
+               torch loop doing the same work (same network and sampling; the same loss in bare torch, clip
+               and Adam on the same tensors)
+  plain-loop   REINFORCE training frames/s (configs/reinforce_cartpole.yaml: 4000-frame batches,
+               reward-to-go, one Adam step per batch) against the minimal gymnasium + torch loop, 8 and 32 envs
+  backends     A2C training frames/s (configs/a2c_cartpole.yaml) with each way of batching the 8 envs
+               (``env.backend``) and the build + first reset time
+  trpo-update  one TRPO update on the same 2048-transition batch (configs/trpo_cartpole.yaml: 15 CG
+               iterations, δ 0.01, damping 0.1, backtracking 0.8 × 10, 10 critic epochs of 128) against
+               sb3-contrib's ``TRPO.train`` on its own 2048-step rollout (needs the ``bench`` extra)
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from pg_torchrl.config import load_config
+from pg_torchrl.pipeline import Trainer
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
+
+
+def _interleaved(fns: dict, rounds: int, calls: int, per_call: int = 1) -> dict:
+    """Median ms per unit of work of each zero-argument function, rounds alternating between them."""
+    for fn in fns.values():
+        for _ in range(3):  # warm-up
+            fn()
+    times = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            times[name].append(1e3 * (time.perf_counter() - start) / calls / per_call)
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
+def part_overhead(rounds: int) -> None:
+    import gymnasium as gym
+    from torchrl.collectors import Collector
+    from torchrl.objectives.value import GAE
+
+    from pg_torchrl.envs import make_env
+    from pg_torchrl.models import make_actor_critic
+    from pg_torchrl.objectives import PPOClipLoss
+    from pg_torchrl.pipeline import gradient_step
+
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 8, seed=0)
+    actor, critic = make_actor_critic(env)
+    collector = Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)
+    batches = iter(collector)
+    net, cnet = actor.module[0].module, critic.module
+    venv = gym.make_vec("CartPole-v1", num_envs=8, vectorization_mode="vector_entry_point")
+    obs_np = [venv.reset(seed=0)[0]]
+
+    def plain_collect():  # 32 steps of 8 envs, like one 256-frame Collector batch
+        with torch.no_grad():
+            for _ in range(32):
+                dist = torch.distributions.Categorical(logits=net(torch.as_tensor(obs_np[0], dtype=torch.float32)))
+                action = dist.sample()
+                dist.log_prob(action)
+                obs_np[0] = venv.step(action.numpy())[0]
+
+    batch = next(batches)
+    GAE(gamma=0.98, lmbda=0.8, value_network=critic, vectorized=True)(batch)
+    loss = PPOClipLoss(actor, critic, normalize_advantage=True, diagnostics=False)
+    flat = batch.reshape(-1).select(*loss.in_keys)
+    params = list(loss.parameters())
+    optim = torch.optim.Adam(params, lr=1e-5, eps=1e-5, fused=True)
+    obs, act, old = flat["observation"], flat["action"], flat["action_log_prob"]
+    adv, tgt = flat["advantage"].squeeze(-1), flat["value_target"].squeeze(-1)
+
+    def plain_step():
+        logp = torch.log_softmax(net(obs), -1).gather(-1, act[:, None]).squeeze(-1)
+        r = (logp - old).exp()
+        a = (adv - adv.mean()) / adv.std()
+        objective = -torch.minimum(r * a, r.clamp(0.8, 1.2) * a).mean()
+        total = objective + 0.5 * (cnet(obs).squeeze(-1) - tgt).pow(2).mean()
+        optim.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.5)
+        optim.step()
+
+    collect = _interleaved({"ours": lambda: next(batches), "plain": plain_collect}, rounds, calls=10, per_call=32)
+    update = _interleaved({"ours": lambda: gradient_step(loss(flat), optim, params, 0.5, 1), "plain": plain_step},
+                          rounds, calls=200)
+    collector.shutdown()
+    print(f"## overhead: ms per step, median of {rounds} interleaved rounds\n")
+    print("| what | pg_torchrl | plain gymnasium + torch | ratio |")
+    print("|---|---:|---:|---:|")
+    for name, m in (("collector step (8 envs)", collect), ("PPO minibatch step (256)", update)):
+        print(f"| {name} | {m['ours']:.3f} | {m['plain']:.3f} | {m['ours'] / m['plain']:.2f}× |")
+    print()
+
+
+def _reinforce_plain_loop(total_frames: int, num_envs: int, seed: int, frames_per_batch: int = 4000) -> dict:
+    """The minimum REINFORCE loop: numpy env steps, a torch forward per step, returns by a backward loop, one
+    loss. It trains on the cut pieces of episodes at the batch ends instead of carrying them over (slightly
+    less work than ours)."""
+    from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
+
+    torch.manual_seed(seed)
+    env = CartPoleVectorEnv(num_envs=num_envs)  # NEXT_STEP autoreset: the step after a done is a reset
+    policy = nn.Sequential(nn.Linear(4, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(), nn.Linear(64, 2))
+    optim = torch.optim.Adam(policy.parameters(), lr=1e-2)
+    obs, _ = env.reset(seed=seed)
+    steps = frames_per_batch // num_envs
+    frames, collect_s = 0, 0.0
+    prev_done = np.zeros(num_envs, dtype=bool)
+    start = time.perf_counter()
+    while frames < total_frames:
+        t0 = time.perf_counter()
+        obs_buf = np.zeros((steps, num_envs, 4), np.float32)
+        act_buf = np.zeros((steps, num_envs), np.int64)
+        rew_buf = np.zeros((steps, num_envs), np.float32)
+        done_buf = np.zeros((steps, num_envs), bool)
+        valid = np.zeros((steps, num_envs), bool)
+        for t in range(steps):
+            with torch.no_grad():
+                action = torch.distributions.Categorical(logits=policy(torch.from_numpy(obs))).sample().numpy()
+            obs_buf[t], act_buf[t], valid[t] = obs, action, ~prev_done
+            obs, r, te, tr, _ = env.step(action)
+            rew_buf[t], done_buf[t] = r, te | tr
+            prev_done = te | tr
+        collect_s += time.perf_counter() - t0
+        ret = np.zeros_like(rew_buf)
+        acc = np.zeros(num_envs, np.float32)
+        for t in reversed(range(steps)):  # G_t = r_t + γ G_{t+1} (1 − done_t)
+            acc = rew_buf[t] + 0.99 * acc * (~done_buf[t])
+            ret[t] = acc
+        m = valid.reshape(-1)
+        adv = torch.from_numpy(ret.reshape(-1)[m])
+        adv = (adv - adv.mean()) / adv.std().clamp_min(1e-8)
+        logp = torch.distributions.Categorical(logits=policy(torch.from_numpy(obs_buf.reshape(-1, 4)[m]))).log_prob(
+            torch.from_numpy(act_buf.reshape(-1)[m]))
+        loss = -(logp * adv).mean()
+        optim.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+        optim.step()
+        frames += steps * num_envs
+    wall = time.perf_counter() - start
+    return {"fps": frames / wall, "collect_fps": frames / collect_s,
+            "update_ms": 1e3 * (wall - collect_s) / (frames / frames_per_batch)}
+
+
+def _reinforce_ours(total_frames: int, num_envs: int, seed: int) -> dict:
+    cfg = load_config(CONFIGS / "reinforce_cartpole.yaml", [
+        *QUIET, f"collector.total_frames={total_frames}", f"seed={seed}", f"env.num_envs={num_envs}",
+        "eval.interval=0", "eval.episodes=1"])
+    s = Trainer(cfg, run_dir=tempfile.mkdtemp()).train()
+    return {"fps": s["fps"], "collect_fps": total_frames / (s["train_seconds"] - s["update_seconds"]),
+            "update_ms": 1e3 * s["update_seconds"] / (total_frames / cfg.collector.frames_per_batch)}
+
+
+def part_plain_loop(rounds: int, frames: int = 200_000, envs=(8, 32)) -> None:
+    results: dict[tuple[str, int], list[dict]] = {}
+    for r in range(rounds):
+        for n in envs:
+            results.setdefault(("pg_torchrl Trainer", n), []).append(_reinforce_ours(frames, n, r))
+            results.setdefault(("plain gymnasium + torch", n), []).append(_reinforce_plain_loop(frames, n, r))
+    print(f"## plain-loop: REINFORCE on CartPole-v1, {frames} frames per run, median of {rounds} rounds\n")
+    print("| implementation | envs | training frames/s | collection frames/s | update ms / batch | ours / plain |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for (name, n), rs in results.items():
+        m = {k: statistics.median(x[k] for x in rs) for k in rs[0]}
+        plain = statistics.median(x["fps"] for x in results[("plain gymnasium + torch", n)])
+        ratio = f"{m['fps'] / plain:.2f}" if name.startswith("pg_torchrl") else ""
+        print(f"| {name} | {n} | {m['fps']:.0f} | {m['collect_fps']:.0f} | {m['update_ms']:.1f} | {ratio} |")
+    print()
+
+
+def part_backends(rounds: int, frames: int = 20_000) -> None:
+    print(f"## backends: pg_torchrl A2C on CartPole-v1, 8 envs, {frames} frames\n")
+    print("| env.backend | build + first reset (s) | training frames/s |")
+    print("|---|---:|---:|")
+    for backend in ("vector", "serial", "gym", "parallel"):
+        cfg = load_config(CONFIGS / "a2c_cartpole.yaml", [
+            *QUIET, f"collector.total_frames={frames}", f"env.backend={backend}", "eval.interval=0",
+            "eval.episodes=1"])
+        start = time.perf_counter()
+        trainer = Trainer(cfg, run_dir=tempfile.mkdtemp())
+        build = time.perf_counter() - start
+        print(f"| {backend} | {build:.1f} | {trainer.train()['fps']:.0f} |", flush=True)
+    print()
+
+
+def part_trpo_update(rounds: int) -> None:
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from torchrl.collectors import Collector
+
+    trainer = Trainer(load_config(CONFIGS / "trpo_cartpole.yaml", QUIET), run_dir=tempfile.mkdtemp())
+    collector = Collector(trainer.env, trainer.actor, frames_per_batch=2048, total_frames=2048,
+                          auto_register_policy_transforms=False)
+    batch = next(iter(collector))
+    collector.shutdown()
+    model = TRPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=8, seed=0), n_steps=256, seed=0, device="cpu",
+                 verbose=0, batch_size=128, n_critic_updates=10, learning_rate=1e-3, gae_lambda=0.95,
+                 cg_max_steps=15, cg_damping=0.1, target_kl=0.01, line_search_shrinking_factor=0.8,
+                 line_search_max_iter=10)
+    _, callback = model._setup_learn(2048, None)
+    callback.on_training_start(locals(), globals())
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+    m = _interleaved({"ours": lambda: trainer.updater(batch.clone(), 1), "sb3": model.train}, rounds, calls=1)
+    print(f"## trpo-update: one TRPO update on a 2048-transition CartPole batch, median of {rounds}\n")
+    print("| implementation | ms per update | speed vs sb3-contrib |")
+    print("|---|---:|---:|")
+    print(f"| pg_torchrl | {m['ours']:.0f} | {m['sb3'] / m['ours']:.2f}× |")
+    print(f"| sb3-contrib 2.9 | {m['sb3']:.0f} | 1.00× |\n")
+
+
+PARTS = {"overhead": part_overhead, "plain-loop": part_plain_loop, "backends": part_backends,
+         "trpo-update": part_trpo_update}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(PARTS)} (default: all)")
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.parts) - set(PARTS))
+    if unknown:
+        parser.error(f"unknown parts {unknown}; known: {list(PARTS)}")
+    torch.set_num_threads(1)
+    for name in args.parts or PARTS:
+        PARTS[name](args.rounds)
+
+
+if __name__ == "__main__":
+    main()
