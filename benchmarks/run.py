@@ -291,6 +291,45 @@ def markdown(results: list[Result], suite: str) -> str:
     return "\n".join(out)
 
 
+# issue 6's speed targets: pg_torchrl's training frames/s over the peer's, CartPole-v1
+SPEED_TARGETS = {"ppo/CartPole-v1": 2.0, "a2c/CartPole-v1": 1.5, "trpo/CartPole-v1": 1.5}
+
+
+def _median_steps(rows: list[Result]) -> float | None:
+    """Median env steps to the threshold over seeds, an unreached seed counting as infinitely many."""
+    steps = sorted(np.inf if r.steps_to_threshold is None else r.steps_to_threshold for r in rows)
+    m = statistics.median(steps)
+    return None if not np.isfinite(m) else m
+
+
+def ratios(results: list[Result]) -> str:
+    """Per cell with a peer: median frames/s of pg_torchrl over the peer's (and the target where issue 6 set
+    one), median steps to the threshold of each (unreached seeds count as infinite), final returns."""
+    out = ["| cell | peer | frames/s, ours / peer (target) | steps to threshold, ours vs peer (median; reached) | "
+           "final eval return, ours vs peer |", "|---|---|---:|---:|---:|"]
+    cells = list(dict.fromkeys(r.cell for r in results))
+    for cell in cells:
+        ours = [r for r in results if r.cell == cell and r.implementation == "pg_torchrl"]
+        for peer in dict.fromkeys(r.implementation for r in results if r.cell == cell):
+            theirs = [r for r in results if r.cell == cell and r.implementation == peer]
+            if peer == "pg_torchrl" or not ours:
+                continue
+            ratio = statistics.median(r.fps for r in ours) / statistics.median(r.fps for r in theirs)
+            target = SPEED_TARGETS.get(cell) if peer != "TorchRL-native" else None
+            verdict = "" if target is None else f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'})"
+            so, sp = _median_steps(ours), _median_steps(theirs)
+            if sp is None:
+                steps_verdict = " — met" if so is not None else " — neither"
+            else:
+                steps_verdict = " — met" if so is not None and so <= sp else " — missed"
+            n_o = sum(r.steps_to_threshold is not None for r in ours)
+            n_p = sum(r.steps_to_threshold is not None for r in theirs)
+            fo, fp = np.mean([r.final_mean for r in ours]), np.mean([r.final_mean for r in theirs])
+            out.append(f"| {cell} | {peer} | {ratio:.2f}×{verdict} | {_fmt(so)} ({n_o}/{len(ours)}) vs {_fmt(sp)} "
+                       f"({n_p}/{len(theirs)}){steps_verdict} | {fo:.1f} vs {fp:.1f} |")
+    return "\n".join(out)
+
+
 def plot(results: list[Result], path: Path) -> Path | None:
     from pg_torchrl.plotting import plot_curves
 
@@ -330,7 +369,7 @@ def main(argv=None):
         return _job(args.job)
     if args.from_json:
         results = [Result(**r) for r in json.loads(args.from_json.read_text())]
-        table = markdown(results, args.suite)
+        table = markdown(results, args.suite) + "\n\n" + ratios(results)
         print(table)
         if args.markdown:
             args.markdown.write_text(table + "\n")
@@ -371,7 +410,7 @@ def main(argv=None):
                       f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
                       f"{_fmt(r.steps_to_threshold)}", flush=True)
                 out_json.write_text(json.dumps([asdict(x) for x in results], indent=1))  # kept on interrupt
-    table = markdown(results, args.suite)
+    table = markdown(results, args.suite) + "\n\n" + ratios(results)
     print("\n" + table)
     if args.markdown:
         args.markdown.write_text(table + "\n")

@@ -60,3 +60,19 @@ def test_profile_rejects_an_unknown_part():
     proc = subprocess.run([sys.executable, "-m", "benchmarks.profile", "nope"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2 and "unknown parts ['nope']" in proc.stderr
+
+
+def test_ratios_table_medians_and_verdicts():
+    from benchmarks.run import Result, ratios
+
+    def r(impl, seed, fps, steps):
+        return Result("a2c/CartPole-v1", impl, "x", seed, 1000, fps, fps, 1.0, steps, None if steps is None else 1.0,
+                      100.0 + seed, 0.0, 1.0)
+
+    results = [r("pg_torchrl", 0, 300.0, 10), r("pg_torchrl", 1, 100.0, None), r("pg_torchrl", 2, 200.0, 30),
+               r("Stable-Baselines3 2.9", 0, 100.0, 20), r("Stable-Baselines3 2.9", 1, 100.0, 20),
+               r("Stable-Baselines3 2.9", 2, 100.0, None)]
+    (row,) = [line for line in ratios(results).splitlines() if line.startswith("| a2c")]
+    # frames/s 200 / 100; steps: ours median of (10, 30, ∞) = 30 > SB3's median of (20, 20, ∞) = 20
+    assert "| 2.00× (≥ 1.5×: met) |" in row
+    assert "30 (2/3) vs 20 (2/3) — missed" in row and "101.0 vs 101.0" in row
