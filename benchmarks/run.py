@@ -14,16 +14,18 @@ curves with the seed spread to ``--plots``.
 
 Settings: ours are the configs named per cell (``configs/``); the peers use RL Zoo's published
 hyperparameters for that (algorithm, env) (rl-baselines3-zoo ``hyperparams/{ppo,a2c,trpo}.yml``), with
-VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum, MountainCarContinuous) run with gSDE on the SB3 side,
-which pg_torchrl does not have. REINFORCE has no SB3 peer. Every table row names its env implementation:
-ours steps gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a
-``SyncVectorEnv`` otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of
-``GymEnv``.
+VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum, MountainCarContinuous) run
+with gSDE on the SB3 side, which pg_torchrl does not have. REINFORCE has no SB3 peer. Where our config does
+the peer's computation (``Cell.same_settings``: PPO and A2C on CartPole) frames/s compares like with like;
+elsewhere it compares two tuned setups. Every table row names its env implementation: ours steps
+gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a ``SyncVectorEnv``
+otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of ``GymEnv``.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -49,6 +51,7 @@ class Cell:
     frames: dict  # suite -> env steps per run
     sb3: dict | None = None  # RL Zoo hyperparameters for the peer (None: no peer)
     torchrl_native: bool = False
+    same_settings: bool = False  # our config does the peer's computation (frames/s compares like with like)
 
     @property
     def name(self) -> str:
@@ -62,9 +65,9 @@ def lin(x: float) -> dict:
 CELLS = [
     Cell("ppo", "CartPole-v1", "ppo_cartpole.yaml", 5120, {"quick": 20480, "full": 100096},
          dict(n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
-              learning_rate=lin(1e-3), clip_range=lin(0.2)), torchrl_native=True),
+              learning_rate=lin(1e-3), clip_range=lin(0.2)), torchrl_native=True, same_settings=True),
     Cell("a2c", "CartPole-v1", "a2c_cartpole.yaml", 10000, {"quick": 20000, "full": 500000},
-         dict(n_envs=8, ent_coef=0.0)),
+         dict(n_envs=8, ent_coef=0.0), same_settings=True),
     Cell("trpo", "CartPole-v1", "trpo_cartpole.yaml", 10240, {"quick": 20480, "full": 100352},
          dict(n_envs=2, n_steps=512, batch_size=512, cg_damping=1e-3, gae_lambda=0.98, gamma=0.99,
               learning_rate=1e-3, n_critic_updates=20)),
@@ -93,11 +96,12 @@ CELLS = [
     Cell("a2c", "MountainCarContinuous-v0", "a2c_mountaincar_continuous.yaml", 10000, {"quick": 10000, "full": 100000},
          dict(normalize=True, n_envs=4, n_steps=100, ent_coef=0.0, use_sde=True, sde_sample_freq=16,
               policy_kwargs=dict(log_std_init=0.0, ortho_init=False))),
-    Cell("trpo", "MountainCarContinuous-v0", "trpo_mountaincar_continuous.yaml", 10240, {"quick": 10240,
-         "full": 51200}, dict(normalize=True, n_envs=2, use_sde=True, sde_sample_freq=4)),
+    Cell("trpo", "MountainCarContinuous-v0", "trpo_mountaincar_continuous.yaml", 10240, {"quick": 12288,
+         "full": 53248}, dict(normalize=True, n_envs=2, use_sde=True, sde_sample_freq=4)),
     Cell("reinforce", "MountainCarContinuous-v0", "reinforce_mountaincar_continuous.yaml", 10240,
          {"quick": 10240, "full": 102400}),
 ]
+CELLS_BY_NAME = {c.name: c for c in CELLS}
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS], seeds=[0, 1, 2]),
@@ -186,7 +190,8 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
             self.rollout_start, self.eval_at_rollout_start = time.perf_counter(), self.eval_time
 
         def _on_rollout_end(self):
-            self.collect_time += time.perf_counter() - self.rollout_start - (self.eval_time - self.eval_at_rollout_start)
+            evals = self.eval_time - self.eval_at_rollout_start
+            self.collect_time += time.perf_counter() - self.rollout_start - evals
 
         def _on_step(self):
             if self.num_timesteps >= self.next:
@@ -208,12 +213,14 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
 
     cb = Clock()
     model.learn(total_timesteps=frames, callback=cb)
+    frames = model.num_timesteps  # SB3 finishes its last rollout (the cells' budgets are whole rollouts)
     seconds = cb.clock()
     final = cb.evaluate()
     steps, secs = _first(cb.curve, THRESHOLDS[cell.env_id])
     n_updates = max(frames / (n_envs * model.n_steps), 1)
-    return Result(cell.name, implementation(cell, "sb3"), "DummyVecEnv" + (" + VecNormalize" if normalize else ""), seed, frames,
-                  frames / seconds, frames / max(cb.collect_time, 1e-9), 1e3 * (seconds - cb.collect_time) / n_updates,
+    env_impl = "DummyVecEnv" + (" + VecNormalize" if normalize else "")
+    return Result(cell.name, implementation(cell, "sb3"), env_impl, seed, frames, frames / seconds,
+                  frames / max(cb.collect_time, 1e-9), 1e3 * (seconds - cb.collect_time) / n_updates,
                   steps, secs, final, cb.last_std, _peak_mb(), [c[:2] for c in cb.curve])
 
 
@@ -257,6 +264,13 @@ def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
     if proc.returncode != 0 or not lines:
         raise RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
     return Result(**json.loads(lines[-1][len("RESULT "):]))
+
+
+def _save(path: Path, results: list[Result]) -> None:
+    """Rewrite the JSON after every run, atomically: an interrupt never leaves a truncated file."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps([asdict(x) for x in results], indent=1))
+    os.replace(tmp, path)
 
 
 def _fmt(x, spec="{:.0f}"):
@@ -316,7 +330,8 @@ def ratios(results: list[Result]) -> str:
                 continue
             ratio = statistics.median(r.fps for r in ours) / statistics.median(r.fps for r in theirs)
             target = SPEED_TARGETS.get(cell) if peer != "TorchRL-native" else None
-            verdict = "" if target is None else f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'})"
+            verdict = "" if target is None else f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'}" + \
+                ("" if CELLS_BY_NAME[cell].same_settings else ", different settings") + ")"
             so, sp = _median_steps(ours), _median_steps(theirs)
             if sp is None:
                 steps_verdict = " — met" if so is not None else " — neither"
@@ -409,7 +424,7 @@ def main(argv=None):
                 print(f"[{time.perf_counter() - start:6.0f} s] {cell.name} {r.implementation} seed {seed}: "
                       f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
                       f"{_fmt(r.steps_to_threshold)}", flush=True)
-                out_json.write_text(json.dumps([asdict(x) for x in results], indent=1))  # kept on interrupt
+                _save(out_json, results)
     table = markdown(results, args.suite) + "\n\n" + ratios(results)
     print("\n" + table)
     if args.markdown:

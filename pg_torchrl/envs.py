@@ -235,10 +235,12 @@ def make_env(
     ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
     envs). ``"episode_reward"`` is always the true, unshaped return.
 
-    ``backend`` (how the envs are batched; measured by ``python -m benchmarks.profile backends``):
+    ``backend`` (how the envs are batched; measured by ``python -m benchmarks.breakdown backends``):
 
     - ``"vector"`` (default, the fastest here): :class:`VectorGymEnv`, gymnasium's vector env in this
-      process — numpy-vectorized for CartPole.
+      process — numpy-vectorized for CartPole. Continuous actions reach the env clipped to its box; the
+      other backends pass the sampled action as it is (gymnasium's classic-control envs clip it themselves,
+      but MountainCarContinuous charges its action cost on the unclipped value).
     - ``"serial"``: TorchRL's ``SerialEnv`` of ``GymEnv``s, stepped one after another in this process.
     - ``"parallel"``: TorchRL's ``ParallelEnv``, one subprocess per env.
     - ``"gym"``: TorchRL's ``GymEnv(env_id, num_envs=...)``, gymnasium's async vector env in subprocesses.

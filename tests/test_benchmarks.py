@@ -47,17 +47,18 @@ def test_resume_keeps_saved_runs_and_fills_in_the_missing_ones(tmp_path):
 
 
 def test_profile_overhead_prints_both_rows_with_their_ratios():
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.profile", "overhead", "--rounds", "1"], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.breakdown", "overhead", "--rounds", "1"], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = {line.split("|")[1].strip(): line for line in proc.stdout.splitlines() if line.startswith("| ")}
     for name in ("collector step (8 envs)", "PPO minibatch step (256)"):
         ours, plain, ratio = (float(x.strip().rstrip("×")) for x in rows[name].split("|")[2:5])
-        assert ours > 0 and plain > 0 and abs(ratio - ours / plain) < 0.01 + 1e-3 * ratio
+        # printed: ms to 3 decimals, the ratio to 2; the tolerance covers both roundings
+        assert ours > 0 and plain > 0 and abs(ratio - ours / plain) < 0.005 + ratio * (5e-4 / ours + 5e-4 / plain)
 
 
 def test_profile_rejects_an_unknown_part():
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.profile", "nope"], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.breakdown", "nope"], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2 and "unknown parts ['nope']" in proc.stderr
 

@@ -2,8 +2,8 @@
 work, rounds interleaved within one run. The head-to-head training runs live in ``benchmarks/run.py``; these
 are the measurements behind its "what remains and why".
 
-    python -m benchmarks.profile                      # every part
-    python -m benchmarks.profile overhead trpo-update # some parts
+    python -m benchmarks.breakdown                      # every part
+    python -m benchmarks.breakdown overhead trpo-update # some parts
 
 Parts (1 torch thread, CartPole-v1):
   overhead     one Collector step of 8 envs and one PPO minibatch step (256) against a plain gymnasium +
@@ -12,14 +12,19 @@ Parts (1 torch thread, CartPole-v1):
   plain-loop   REINFORCE training frames/s (configs/reinforce_cartpole.yaml: 4000-frame batches,
                reward-to-go, one Adam step per batch) against the minimal gymnasium + torch loop, 8 and 32 envs
   backends     A2C training frames/s (configs/a2c_cartpole.yaml) with each way of batching the 8 envs
-               (``env.backend``) and the build + first reset time
+               (``env.backend``) and the build + first reset time (one run each)
   trpo-update  one TRPO update on the same 2048-transition batch (configs/trpo_cartpole.yaml: 15 CG
                iterations, δ 0.01, damping 0.1, backtracking 0.8 × 10, 10 critic epochs of 128) against
-               sb3-contrib's ``TRPO.train`` on its own 2048-step rollout (needs the ``bench`` extra)
+               sb3-contrib's ``TRPO.train`` on its own 2048-step rollout, both restored to the same
+               parameters before every timed update (needs the ``bench`` extra)
+  trpo-fps     TRPO training frames/s on CartPole-v1 with configs/trpo_cartpole.yaml's settings on both
+               sides (8 envs × 256 steps per update; the harness's TRPO cell runs each side's own tuned
+               settings instead), 51,200 frames, rounds interleaved
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import tempfile
 import time
@@ -219,7 +224,22 @@ def part_trpo_update(rounds: int) -> None:
     _, callback = model._setup_learn(2048, None)
     callback.on_training_start(locals(), globals())
     model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
-    m = _interleaved({"ours": lambda: trainer.updater(batch.clone(), 1), "sb3": model.train}, rounds, calls=1)
+    # every timed update starts from the same parameters: a drifted policy would change the line search's work
+    ours_state = copy.deepcopy((trainer.actor.state_dict(), trainer.critic.state_dict(), trainer.updater.state_dict()))
+    sb3_state = copy.deepcopy((model.policy.state_dict(), model.policy.optimizer.state_dict()))
+
+    def ours():
+        trainer.actor.load_state_dict(ours_state[0])
+        trainer.critic.load_state_dict(ours_state[1])
+        trainer.updater.load_state_dict(ours_state[2])
+        trainer.updater(batch.clone(), 1)
+
+    def sb3():
+        model.policy.load_state_dict(sb3_state[0])
+        model.policy.optimizer.load_state_dict(sb3_state[1])
+        model.train()
+
+    m = _interleaved({"ours": ours, "sb3": sb3}, rounds, calls=1)
     print(f"## trpo-update: one TRPO update on a 2048-transition CartPole batch, median of {rounds}\n")
     print("| implementation | ms per update | speed vs sb3-contrib |")
     print("|---|---:|---:|")
@@ -227,14 +247,38 @@ def part_trpo_update(rounds: int) -> None:
     print(f"| sb3-contrib 2.9 | {m['sb3']:.0f} | 1.00× |\n")
 
 
+def part_trpo_fps(rounds: int, frames: int = 51_200) -> None:
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    ours, theirs = [], []
+    for r in range(rounds):
+        cfg = load_config(CONFIGS / "trpo_cartpole.yaml", [*QUIET, f"collector.total_frames={frames}", f"seed={r}",
+                                                            "eval.interval=0", "eval.episodes=1"])
+        ours.append(Trainer(cfg, run_dir=tempfile.mkdtemp()).train()["fps"])
+        model = TRPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=8, seed=r), n_steps=256, seed=r, device="cpu",
+                     verbose=0, batch_size=128, n_critic_updates=10, learning_rate=1e-3, gae_lambda=0.95,
+                     cg_max_steps=15, cg_damping=0.1, target_kl=0.01, line_search_shrinking_factor=0.8,
+                     line_search_max_iter=10)
+        t = time.perf_counter()
+        model.learn(total_timesteps=frames)
+        theirs.append(model.num_timesteps / (time.perf_counter() - t))
+    o, s = statistics.median(ours), statistics.median(theirs)
+    print(f"## trpo-fps: TRPO training frames/s on CartPole-v1, same settings, {frames} frames, {rounds} rounds\n")
+    print("| implementation | frames/s per round | median | vs sb3-contrib |")
+    print("|---|---|---:|---:|")
+    print(f"| pg_torchrl | {', '.join(f'{x:.0f}' for x in ours)} | {o:.0f} | {o / s:.2f}× |")
+    print(f"| sb3-contrib 2.9 | {', '.join(f'{x:.0f}' for x in theirs)} | {s:.0f} | 1.00× |\n")
+
+
 PARTS = {"overhead": part_overhead, "plain-loop": part_plain_loop, "backends": part_backends,
-         "trpo-update": part_trpo_update}
+         "trpo-update": part_trpo_update, "trpo-fps": part_trpo_fps}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("parts", nargs="*", metavar="part", help=f"any of {list(PARTS)} (default: all)")
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args(argv)
     unknown = sorted(set(args.parts) - set(PARTS))
     if unknown:
