@@ -11,7 +11,7 @@ env:
   normalize_obs: true
 collector:
   frames_per_batch: 2048
-  total_frames: 51200
+  total_frames: 53248
 estimator:
   name: gae
   gamma: 0.99

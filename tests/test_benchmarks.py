@@ -77,3 +77,33 @@ def test_ratios_table_medians_and_verdicts():
     # frames/s 200 / 100; steps: ours median of (10, 30, ∞) = 30 > SB3's median of (20, 20, ∞) = 20
     assert "| 2.00× (≥ 1.5×: met) |" in row
     assert "30 (2/3) vs 20 (2/3) — missed" in row and "101.0 vs 101.0" in row
+
+
+def test_every_budget_is_whole_batches_on_both_sides():
+    """Ours trains whole collector batches and SB3 whole rollouts (it finishes the one it is in): a budget
+    that is not a multiple of both would time unequal amounts of work. Evaluations fall on batch ends."""
+    from benchmarks.run import CELLS
+
+    from pg_torchrl.config import load_config
+
+    sb3_default_n_steps = {"ppo": 2048, "a2c": 5, "trpo": 2048}
+    for cell in CELLS:
+        fpb = load_config(ROOT / "configs" / cell.config).collector.frames_per_batch
+        assert cell.eval_every % fpb == 0, cell.name
+        rollout = None if cell.sb3 is None else \
+            cell.sb3["n_envs"] * cell.sb3.get("n_steps", sb3_default_n_steps[cell.algorithm])
+        for suite, frames in cell.frames.items():
+            assert frames % fpb == 0, (cell.name, suite, frames, fpb)
+            assert rollout is None or frames % rollout == 0, (cell.name, suite, frames, rollout)
+
+
+def test_a_failing_run_is_reported_and_the_suite_goes_on(tmp_path):
+    out = tmp_path / "results.json"
+    # 1000 frames is not a whole 4000-frame REINFORCE batch: that run fails, the A2C run (40-frame batches) not
+    args = ["--suite", "quick", "--cells", "reinforce/CartPole-v1", "a2c/CartPole-v1", "--frames", "1000",
+            "--peers", "torchrl_native", "--json", str(out), "--plots", str(tmp_path / "plots")]
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 1
+    assert "1 run(s) failed" in proc.stderr and "reinforce/CartPole-v1 pg_torchrl seed 0 failed" in proc.stderr
+    assert [(r["cell"], r["implementation"]) for r in json.loads(out.read_text())] == [("a2c/CartPole-v1", "pg_torchrl")]
