@@ -13,8 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def harness(tmp_path, *args):
     out = tmp_path / "results.json"
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--json", str(out), "--plots", str(tmp_path / "plots"),
-                           *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    cmd = [sys.executable, "-m", "benchmarks.run", "--json", str(out), "--plots", str(tmp_path / "plots"), *args]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout, json.loads(out.read_text())
 
@@ -106,4 +106,5 @@ def test_a_failing_run_is_reported_and_the_suite_goes_on(tmp_path):
                           timeout=600)
     assert proc.returncode == 1
     assert "1 run(s) failed" in proc.stderr and "reinforce/CartPole-v1 pg_torchrl seed 0 failed" in proc.stderr
-    assert [(r["cell"], r["implementation"]) for r in json.loads(out.read_text())] == [("a2c/CartPole-v1", "pg_torchrl")]
+    saved = [(r["cell"], r["implementation"]) for r in json.loads(out.read_text())]
+    assert saved == [("a2c/CartPole-v1", "pg_torchrl")]
