@@ -9,7 +9,8 @@ Each run is its own subprocess (its peak memory is its own). Per run: training f
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
 episodes, every ``eval_every`` steps; evaluation time excluded), final evaluation mean ± std, peak RSS, and the
 evaluation curve. Results go to ``--json`` (default ``runs/benchmarks/<suite>.json``), a markdown table to
-stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation, steps), and learning
+stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation, steps; with the ratios to the
+peers), into the suite's block of ``--update-doc`` (``docs/benchmarks.md``), and learning
 curves with the seed spread to ``--plots``.
 
 Settings: ours are the configs named per cell (``configs/``); the peers use RL Zoo's published
@@ -345,6 +346,16 @@ def ratios(results: list[Result]) -> str:
     return "\n".join(out)
 
 
+def update_doc(path: Path, suite: str, table: str) -> None:
+    """Replace the text between ``<!-- benchmarks.run SUITE start -->`` and ``... end -->`` in ``path``."""
+    start, end = f"<!-- benchmarks.run {suite} start -->", f"<!-- benchmarks.run {suite} end -->"
+    text = path.read_text()
+    if text.count(start) != 1 or text.count(end) != 1 or text.index(start) > text.index(end):
+        raise SystemExit(f"{path} needs exactly one '{start}' ... '{end}' block for --update-doc")
+    head, rest = text.split(start)
+    path.write_text(head + start + "\n" + table + "\n" + end + rest.split(end, 1)[1])
+
+
 def plot(results: list[Result], path: Path) -> Path | None:
     from pg_torchrl.plotting import plot_curves
 
@@ -374,6 +385,8 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, help="env steps per run for every cell (default: the suite's)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--update-doc", type=Path, help="replace the suite's table block in this markdown file "
+                        "(between <!-- benchmarks.run SUITE start/end --> markers), e.g. docs/benchmarks.md")
     parser.add_argument("--plots", type=Path)
     parser.add_argument("--from-json", type=Path, help="only render the table and curves of saved results")
     parser.add_argument("--resume", action="store_true",
@@ -388,6 +401,8 @@ def main(argv=None):
         print(table)
         if args.markdown:
             args.markdown.write_text(table + "\n")
+        if args.update_doc:
+            update_doc(args.update_doc, args.suite, table)
         plot(results, args.plots or args.from_json.parent / f"{args.suite}_curves")
         return None
     suite = SUITES[args.suite]
@@ -429,6 +444,8 @@ def main(argv=None):
     print("\n" + table)
     if args.markdown:
         args.markdown.write_text(table + "\n")
+    if args.update_doc and not failures:
+        update_doc(args.update_doc, args.suite, table)
     plot(results, args.plots or out_json.parent / f"{args.suite}_curves")
     print(f"\nresults: {out_json}")
     if failures:

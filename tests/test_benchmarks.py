@@ -108,3 +108,15 @@ def test_a_failing_run_is_reported_and_the_suite_goes_on(tmp_path):
     assert "1 run(s) failed" in proc.stderr and "reinforce/CartPole-v1 pg_torchrl seed 0 failed" in proc.stderr
     saved = [(r["cell"], r["implementation"]) for r in json.loads(out.read_text())]
     assert saved == [("a2c/CartPole-v1", "pg_torchrl")]
+
+
+def test_update_doc_replaces_only_the_suites_block(tmp_path):
+    from benchmarks.run import update_doc
+
+    doc = tmp_path / "b.md"
+    doc.write_text("intro\n<!-- benchmarks.run full start -->\nold table\n<!-- benchmarks.run full end -->\nafter\n")
+    update_doc(doc, "full", "| new |")
+    assert doc.read_text() == ("intro\n<!-- benchmarks.run full start -->\n| new |\n<!-- benchmarks.run full end -->"
+                               "\nafter\n")
+    with pytest.raises(SystemExit, match="needs exactly one"):
+        update_doc(doc, "quick", "| new |")
