@@ -1,6 +1,6 @@
 """Return kernels against TorchRL's on [16, 2048, 1]: ms per call and the ratio, in one run.
 
-    python benchmarks/estimators.py [--repeats 30] [--threads 1]
+    python -m benchmarks.estimators [--repeats 30] [--threads 1]
 
 Pairs that compute the same quantity:
   reward_to_go            vs torchrl reward2go

@@ -285,7 +285,7 @@ def markdown(results: list[Result], suite: str) -> str:
            "timesteps | frames/s | collection frames/s | update ms / batch | steps to threshold (median; reached) | "
            "seconds to threshold (median) | peak RSS MB |",
            "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
-    keys = list(dict.fromkeys((r.cell, r.implementation) for r in results))
+    keys = list(dict.fromkeys((r.cell, r.implementation) for r in _ordered(results)))
     for cell, impl in keys:
         rows = [r for r in results if (r.cell, r.implementation) == (cell, impl)]
         finals = np.array([r.final_mean for r in rows])
@@ -310,6 +310,12 @@ def markdown(results: list[Result], suite: str) -> str:
 SPEED_TARGETS = {"ppo/CartPole-v1": 2.0, "a2c/CartPole-v1": 1.5, "trpo/CartPole-v1": 1.5}
 
 
+def _ordered(results: list[Result]) -> list[Result]:
+    """In the order of ``CELLS`` (a resumed suite appends its runs at the end), otherwise as run."""
+    order = {c.name: i for i, c in enumerate(CELLS)}
+    return sorted(results, key=lambda r: order.get(r.cell, len(order)))
+
+
 def _median_steps(rows: list[Result]) -> float | None:
     """Median env steps to the threshold over seeds, an unreached seed counting as infinitely many."""
     steps = sorted(np.inf if r.steps_to_threshold is None else r.steps_to_threshold for r in rows)
@@ -322,7 +328,7 @@ def ratios(results: list[Result]) -> str:
     one), median steps to the threshold of each (unreached seeds count as infinite), final returns."""
     out = ["| cell | peer | frames/s, ours / peer (target) | steps to threshold, ours vs peer (median; reached) | "
            "final eval return, ours vs peer |", "|---|---|---:|---:|---:|"]
-    cells = list(dict.fromkeys(r.cell for r in results))
+    cells = list(dict.fromkeys(r.cell for r in _ordered(results)))
     for cell in cells:
         ours = [r for r in results if r.cell == cell and r.implementation == "pg_torchrl"]
         for peer in dict.fromkeys(r.implementation for r in results if r.cell == cell):
