@@ -1,8 +1,8 @@
 # PPO-clip on MountainCarContinuous-v0 (force in [-1, 1]; +100 at the flag minus 0.1·Σa² per episode): a
 # TanhNormal policy with state-independent log-std (initialized at 0), observation normalization,
 # orthogonal init, no shaping; RL Zoo's 20k-step budget. (RL Zoo's own settings — 1 env, 8-step rollouts,
-# gSDE — lean on gSDE; ours are the CleanRL/SB3 defaults with 8 envs.) Measured: ≥ 90 at 10k steps (seed
-# 0), 20k (seed 1), 12k (seed 2). The energy shaping (env.shaping=energy, scale 30) made seed 0 settle on doing
+# gSDE — lean on gSDE; ours are the CleanRL/SB3 defaults with 8 envs.) Measured (evaluation every 4,096
+# steps, docs/benchmarks.md): ≥ 90 at 8k (seed 0), 20k (seed 1), 12k (seed 2) steps. The energy shaping (env.shaping=energy, scale 30) made seed 0 settle on doing
 # nothing (−0.0 over 100k steps), so it is off.
 algorithm: ppo
 seed: 0

@@ -1,8 +1,9 @@
 # REINFORCE with reward-to-go on MountainCarContinuous-v0: TanhNormal policy with state-independent
-# log-std, observation normalization, no critic, standardized advantages, no shaping. Does not solve it:
-# seed 0 drifts to doing nothing (−0.0 … −1.3 over 100k steps; also with 8000-step batches of whole
-# episodes, lr 3e-3 or orthogonal init) — the action cost is felt every step, the flag rarely; PPO, TRPO and
-# A2C with a critic find it within 10–20k steps (configs/*_mountaincar_continuous.yaml).
+# log-std, observation normalization, no critic, standardized advantages, no shaping. Not reliable: in the
+# benchmark suite (docs/benchmarks.md) seeds 1 and 2 reach ≥ 90 (at 51k and 10k steps), seed 0 drifts to
+# doing nothing (−0.0 … −1.3 over 100k steps; also with 8000-step batches of whole episodes, lr 3e-3 or
+# orthogonal init) — the action cost is felt every step, the flag rarely. PPO, TRPO and A2C with a critic
+# solve all three seeds (configs/*_mountaincar_continuous.yaml).
 algorithm: reinforce
 seed: 0
 env:
