@@ -377,7 +377,7 @@ def plot(results: list[Result], path: Path) -> Path | None:
             longest = max(max(c[0][-1] for c in v) for v in curves.values())
             first = min(min(c[0][0] for c in v) for v in curves.values())
             plot_curves(curves, grid=np.linspace(first, longest, 100), path=path / f"{cell.replace('/', '_')}.png",
-                        title=f"{cell}: deterministic evaluation (mean, min–max over seeds)",
+                        title=f"{cell}\ndeterministic evaluation (mean, min–max over seeds)",
                         ylabel="evaluation return (10 episodes)")
     return path
 
