@@ -2,7 +2,8 @@
 a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interleaved within each seed.
 
     python -m benchmarks.run --suite quick            # CartPole cells, 1 seed, short budgets (a few minutes)
-    python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (hours on 2 cores)
+    python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (~100 min on 2 cores);
+                                                      # rewrites docs/benchmarks.md's table and its curves
     python -m benchmarks.run --suite full --cells ppo/CartPole-v1 a2c/MountainCar-v0 --seeds 0 1
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
@@ -382,6 +383,11 @@ def plot(results: list[Result], path: Path) -> Path | None:
     return path
 
 
+def publishes(args) -> bool:
+    """``--suite full`` with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
+    return args.suite == "full" and not (args.cells or args.seeds or args.frames)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--suite", choices=list(SUITES), default="quick")
@@ -419,6 +425,9 @@ def main(argv=None):
     cells = [c for c in CELLS if c.name in names]
     seeds = args.seeds or suite["seeds"]
     out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
+    if publishes(args):  # the whole full suite regenerates the published table and curves
+        args.update_doc = args.update_doc or ROOT / "docs" / "benchmarks.md"
+        args.plots = args.plots or ROOT / "docs" / "figures" / "benchmarks"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     results: list[Result] = []
     if args.resume and out_json.exists():

@@ -120,3 +120,17 @@ def test_update_doc_replaces_only_the_suites_block(tmp_path):
                                "\nafter\n")
     with pytest.raises(SystemExit, match="needs exactly one"):
         update_doc(doc, "quick", "| new |")
+
+
+def test_only_the_whole_full_suite_publishes_to_the_docs():
+    from argparse import Namespace
+
+    from benchmarks.run import publishes
+
+    def args(suite, cells, seeds, frames):
+        return Namespace(suite=suite, cells=cells, seeds=seeds, frames=frames)
+
+    assert publishes(args("full", None, None, None))
+    assert not publishes(args("quick", None, None, None))
+    assert not publishes(args("full", ["ppo/CartPole-v1"], None, None))
+    assert not publishes(args("full", None, [0], None)) and not publishes(args("full", None, None, 1000))
