@@ -10,14 +10,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
+def run_tutorial(script: str, tmp_path: Path) -> str:
+    """Run ``tutorials/<script>`` on its tiny budget with its outputs in ``tmp_path``; return its stdout."""
     env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tutorials" / "01_reinforce_reward_to_go.py")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )
+    proc = subprocess.run([sys.executable, str(ROOT / "tutorials" / script)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
-    out = proc.stdout
+    return proc.stdout
+
+
+def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
+    out = run_tutorial("01_reinforce_reward_to_go.py", tmp_path)
     assert (tmp_path / "reinforce_reward_to_go.png").is_file()
     assert (tmp_path / "reinforce_reward_to_go_raw.png").is_file()
     # the hand-worked kernel check, the gradient-variance table and the learning table were printed
@@ -31,13 +34,7 @@ def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
 
 
 def test_tutorial_02_a2c_n_step_tiny(tmp_path):
-    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tutorials" / "02_a2c_n_step.py")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
-    out = proc.stdout
+    out = run_tutorial("02_a2c_n_step.py", tmp_path)
     for png in ("a2c_n_step.png", "a2c_n_step_eval.png", "a2c_n_step_bias_variance.png"):
         assert (tmp_path / png).is_file(), png
     # the hand-worked kernel check, the bias/variance tables (2 critics × 4 n, + the MC reference per batch)
@@ -56,13 +53,7 @@ def test_tutorial_02_a2c_n_step_tiny(tmp_path):
 
 
 def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
-    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tutorials" / "03_trpo_mountaincar.py")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
-    out = proc.stdout
+    out = run_tutorial("03_trpo_mountaincar.py", tmp_path)
     for png in ("trpo_mountaincar.png", "trpo_mountaincar_train.png"):
         assert (tmp_path / png).is_file(), png
     # the telescoping check on a terminated and a truncated episode, the trust-region table and the
@@ -78,13 +69,7 @@ def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
 
 
 def test_tutorial_04_ppo_mountaincar_tiny(tmp_path):
-    env = {**os.environ, "PG_TORCHRL_TUTORIAL_BUDGET": "tiny", "PG_TORCHRL_TUTORIAL_OUT": str(tmp_path)}
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "tutorials" / "04_ppo_mountaincar.py")],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}"
-    out = proc.stdout
+    out = run_tutorial("04_ppo_mountaincar.py", tmp_path)
     for png in ("ppo_mountaincar_unshaped.png", "ppo_mountaincar_shaped.png"):
         assert (tmp_path / png).is_file(), png
     # the clip-at-work table (one row per epoch) and one comparison table per reward setting
