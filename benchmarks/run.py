@@ -291,8 +291,7 @@ def markdown(results: list[Result], suite: str) -> str:
         rows = [r for r in results if (r.cell, r.implementation) == (cell, impl)]
         finals = np.array([r.final_mean for r in rows])
         reached = [r for r in rows if r.steps_to_threshold is not None]
-        steps = statistics.median([r.steps_to_threshold for r in reached]) if len(reached) * 2 > len(rows) else None
-        secs = statistics.median([r.seconds_to_threshold for r in reached]) if len(reached) * 2 > len(rows) else None
+        steps, secs = _median_to(rows, "steps_to_threshold"), _median_to(rows, "seconds_to_threshold")
         algo, env_id = cell.split("/")
         out.append(
             f"| {algo} | {env_id} | {impl} | {rows[0].env_impl} | {finals.mean():.1f} ± {finals.std():.1f} | "
@@ -302,8 +301,8 @@ def markdown(results: list[Result], suite: str) -> str:
             f"{_fmt(steps)} ({len(reached)}/{len(rows)}) | {_fmt(secs, '{:.1f}')} | "
             f"{statistics.median(r.peak_rss_mb for r in rows):.0f} |")
     seeds = sorted({r.seed for r in results})
-    out.append(f"\n(suite `{suite}`, seeds {seeds}; the median steps/seconds to the threshold are shown when more "
-               "than half of the seeds reached it; std over seeds with ddof = 0.)")
+    out.append(f"\n(suite `{suite}`, seeds {seeds}; medians of the steps/seconds to the threshold count an "
+               "unreached seed as infinitely many (– when that median is infinite); std over seeds with ddof = 0.)")
     return "\n".join(out)
 
 
@@ -317,10 +316,10 @@ def _ordered(results: list[Result]) -> list[Result]:
     return sorted(results, key=lambda r: order.get(r.cell, len(order)))
 
 
-def _median_steps(rows: list[Result]) -> float | None:
-    """Median env steps to the threshold over seeds, an unreached seed counting as infinitely many."""
-    steps = sorted(np.inf if r.steps_to_threshold is None else r.steps_to_threshold for r in rows)
-    m = statistics.median(steps)
+def _median_to(rows: list[Result], field: str = "steps_to_threshold") -> float | None:
+    """Median over seeds of the steps (or seconds) to the threshold, an unreached seed counting as infinitely
+    many; None when that median is infinite (half the seeds or more did not reach it)."""
+    m = statistics.median(np.inf if getattr(r, field) is None else getattr(r, field) for r in rows)
     return None if not np.isfinite(m) else m
 
 
@@ -340,7 +339,7 @@ def ratios(results: list[Result]) -> str:
             target = SPEED_TARGETS.get(cell) if peer != "TorchRL-native" else None
             verdict = "" if target is None else f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'}" + \
                 ("" if CELLS_BY_NAME[cell].same_settings else ", different settings") + ")"
-            so, sp = _median_steps(ours), _median_steps(theirs)
+            so, sp = _median_to(ours), _median_to(theirs)
             if sp is None:
                 steps_verdict = " — met" if so is not None else " — neither"
             else:
