@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from pg_torchrl.config import load_config
-from pg_torchrl.pipeline import Trainer
+from pg_torchrl.trainer import Trainer
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
@@ -64,7 +64,7 @@ def part_overhead(rounds: int) -> None:
     from pg_torchrl.envs import make_env
     from pg_torchrl.models import make_actor_critic
     from pg_torchrl.objectives import PPOClipLoss
-    from pg_torchrl.pipeline import gradient_step
+    from pg_torchrl.updates import gradient_step
 
     torch.manual_seed(0)
     env = make_env("CartPole-v1", 8, seed=0)
@@ -225,14 +225,14 @@ def part_trpo_update(rounds: int) -> None:
     callback.on_training_start(locals(), globals())
     model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
     # every timed update starts from the same parameters: a drifted policy would change the line search's work
-    ours_state = copy.deepcopy((trainer.actor.state_dict(), trainer.critic.state_dict(), trainer.updater.state_dict()))
+    ours_state = copy.deepcopy((trainer.actor.state_dict(), trainer.critic.state_dict(), trainer.update.state_dict()))
     sb3_state = copy.deepcopy((model.policy.state_dict(), model.policy.optimizer.state_dict()))
 
     def ours():
         trainer.actor.load_state_dict(ours_state[0])
         trainer.critic.load_state_dict(ours_state[1])
-        trainer.updater.load_state_dict(ours_state[2])
-        trainer.updater(batch.clone(), 1)
+        trainer.update.load_state_dict(ours_state[2])
+        trainer.update(batch.clone())
 
     def sb3():
         model.policy.load_state_dict(sb3_state[0])

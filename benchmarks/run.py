@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import statistics
 import subprocess
@@ -39,6 +38,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from pg_torchrl._io import atomic_write
+from pg_torchrl.algorithms import ALGORITHMS
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
@@ -74,6 +76,7 @@ CELLS = [
          dict(n_envs=2, n_steps=512, batch_size=512, cg_damping=1e-3, gae_lambda=0.98, gamma=0.99,
               learning_rate=1e-3, n_critic_updates=20)),
     Cell("reinforce", "CartPole-v1", "reinforce_cartpole.yaml", 8000, {"quick": 24000, "full": 200000}),
+    Cell("ppo_kl", "CartPole-v1", "ppo_kl_cartpole.yaml", 5120, {"quick": 20480, "full": 100096}),
     Cell("ppo", "MountainCar-v0", "ppo_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
          dict(normalize=True, n_envs=16, n_steps=16, gae_lambda=0.98, gamma=0.99, n_epochs=4, ent_coef=0.0)),
     Cell("a2c", "MountainCar-v0", "a2c_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
@@ -104,6 +107,8 @@ CELLS = [
          {"quick": 10240, "full": 102400}),
 ]
 CELLS_BY_NAME = {c.name: c for c in CELLS}
+_unknown = [c.name for c in CELLS if c.algorithm not in ALGORITHMS]
+assert not _unknown, f"cells of algorithms the registry does not have: {_unknown}"
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS], seeds=[0, 1, 2]),
@@ -134,7 +139,7 @@ def _first(curve, threshold):
 
 def run_ours(cell: Cell, frames: int, seed: int) -> Result:
     from pg_torchrl.config import load_config
-    from pg_torchrl.pipeline import Trainer
+    from pg_torchrl.trainer import Trainer
 
     path = ROOT / "configs" / cell.config
     fpb = load_config(path).collector.frames_per_batch
@@ -270,9 +275,7 @@ def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
 
 def _save(path: Path, results: list[Result]) -> None:
     """Rewrite the JSON after every run, atomically: an interrupt never leaves a truncated file."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps([asdict(x) for x in results], indent=1))
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: f.write(json.dumps([asdict(x) for x in results], indent=1).encode()))
 
 
 def _fmt(x, spec="{:.0f}"):

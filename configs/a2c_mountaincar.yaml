@@ -18,7 +18,6 @@ estimator:
   n: 5
   windows: rollout
   gamma: 0.99
-  normalize_advantage: false
 model:
   hidden_sizes: [64, 64]
   activation: tanh
@@ -28,6 +27,7 @@ loss:
   entropy_coeff: 0.0
   critic_coeff: 0.5
   loss_critic_type: l2
+  normalize_advantage: false
 optim:
   name: rmsprop
   lr: 7.0e-4

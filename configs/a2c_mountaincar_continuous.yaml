@@ -17,7 +17,6 @@ estimator:
   n: 100
   windows: rollout
   gamma: 0.99
-  normalize_advantage: false
 model:
   hidden_sizes: [64, 64]
   activation: tanh
@@ -27,6 +26,7 @@ model:
 loss:
   entropy_coeff: 0.0
   critic_coeff: 0.5
+  normalize_advantage: false
 optim:
   name: rmsprop
   lr: 7.0e-4

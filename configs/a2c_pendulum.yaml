@@ -15,7 +15,6 @@ estimator:
   n: 8
   windows: rollout
   gamma: 0.9
-  normalize_advantage: false
 model:
   hidden_sizes: [64, 64]
   activation: tanh
@@ -25,6 +24,7 @@ model:
 loss:
   entropy_coeff: 0.0
   critic_coeff: 0.4
+  normalize_advantage: false
 optim:
   name: rmsprop
   lr: 7.0e-4

@@ -15,7 +15,6 @@ estimator:
   name: gae
   gamma: 0.98
   lmbda: 0.8
-  normalize_advantage: false  # the loss normalizes per minibatch (ppo.normalize_advantage)
 model:
   hidden_sizes: [64, 64]
   activation: tanh
@@ -26,9 +25,9 @@ loss:
   entropy_coeff: 0.0
   critic_coeff: 0.5
   loss_critic_type: l2
+  normalize_advantage: true  # per minibatch
 ppo:
   clip_epsilon: 0.2
-  normalize_advantage: true
   anneal_lr: true
   anneal_clip: true
 optim:

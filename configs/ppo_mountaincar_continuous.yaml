@@ -17,7 +17,6 @@ estimator:
   name: gae
   gamma: 0.99
   lmbda: 0.95
-  normalize_advantage: false
 model:
   hidden_sizes: [64, 64]
   activation: tanh
@@ -28,9 +27,9 @@ model:
 loss:
   entropy_coeff: 0.0
   critic_coeff: 0.5
+  normalize_advantage: true  # per minibatch
 ppo:
   clip_epsilon: 0.2
-  normalize_advantage: true
 optim:
   lr: 3.0e-4
   critic_lr: 3.0e-4

@@ -10,6 +10,7 @@ collector:
 estimator:
   name: full_return
   gamma: 0.99
+loss:
   normalize_advantage: true
 model:
   hidden_sizes: [64, 64]

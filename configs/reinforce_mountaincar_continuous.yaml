@@ -16,6 +16,7 @@ collector:
 estimator:
   name: reward_to_go
   gamma: 0.99
+loss:
   normalize_advantage: true
 model:
   hidden_sizes: [64, 64]

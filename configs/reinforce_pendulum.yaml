@@ -14,6 +14,7 @@ collector:
 estimator:
   name: reward_to_go
   gamma: 0.9
+loss:
   normalize_advantage: true
 model:
   hidden_sizes: [64, 64]

@@ -13,6 +13,7 @@ estimator:
   name: gae
   gamma: 0.99
   lmbda: 0.95
+loss:
   normalize_advantage: true
 model:
   hidden_sizes: [64, 64]

@@ -20,6 +20,7 @@ estimator:
   name: gae
   gamma: 0.99
   lmbda: 0.98
+loss:
   normalize_advantage: true
 model:
   hidden_sizes: [64, 64]

@@ -15,13 +15,13 @@ from pg_torchrl.config import ConfigError, load_config
 
 
 def _train(args: argparse.Namespace) -> int:
-    from pg_torchrl.pipeline import Trainer
+    from pg_torchrl.trainer import Trainer
 
     return _run(Trainer(load_config(args.config, args.overrides)))
 
 
 def _resume(args: argparse.Namespace) -> int:
-    from pg_torchrl.pipeline import trainer_from_checkpoint
+    from pg_torchrl.trainer import trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, args.overrides, resume=True)
     print(f"resuming from iteration {state['iteration']} ({state['frames']} frames)", flush=True)
@@ -29,7 +29,7 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _run(trainer) -> int:
-    from pg_torchrl.pipeline import NonFiniteLossError
+    from pg_torchrl.updates import NonFiniteLossError
 
     cfg = trainer.cfg
     print(f"training {cfg.algorithm} ({cfg.estimator.name}) on {cfg.env.id} for {cfg.collector.total_frames} "
@@ -53,7 +53,7 @@ def _run(trainer) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from pg_torchrl.pipeline import evaluate, trainer_from_checkpoint
+    from pg_torchrl.trainer import evaluate, trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, [f"eval.episodes={args.episodes}"])
     returns = evaluate(trainer.actor, trainer.eval_env)
@@ -74,7 +74,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pg_torchrl.pipeline import History, load_checkpoint
+    from pg_torchrl.checkpoint import load_checkpoint
+    from pg_torchrl.trainer import History
     from pg_torchrl.plotting import plot_history
 
     state = load_checkpoint(args.checkpoint)

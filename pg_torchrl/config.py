@@ -6,7 +6,7 @@ key. :func:`validate` then checks the values: choices, ranges, the env id and it
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -14,17 +14,16 @@ import gymnasium as gym
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, sections
 from pg_torchrl.envs import BACKENDS, check_env_id
 from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, INITS
-from pg_torchrl.objectives.common import CRITIC_LOSSES
+from pg_torchrl.objectives.functional import CRITIC_LOSSES
 from pg_torchrl.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
            "config_differences"]
 
-ALGORITHMS = ("reinforce", "a2c", "trpo", "ppo")
-ESTIMATORS = ("reward_to_go", "full_return", "n_step", "gae")
 LOGGERS = ("csv", "tensorboard", "none")
 
 
@@ -55,7 +54,6 @@ class EstimatorConfig:
     n: int = 5  # n_step horizon
     windows: str = "fixed"  # n_step: fixed (every step looks n ahead) | rollout (SB3's A2C: n-step segments)
     lmbda: float = 0.95  # gae λ
-    normalize_advantage: bool = False  # standardize advantages over each batch
 
 
 @dataclass
@@ -71,9 +69,12 @@ class ModelConfig:
 
 @dataclass
 class LossConfig:
-    entropy_coeff: float = 0.0
-    critic_coeff: float = 1.0
-    loss_critic_type: str = "l2"  # l2 | smooth_l1 | l1
+    """The loss's coefficients; null (the default) leaves the loss class's own default (its signature)."""
+
+    entropy_coeff: Optional[float] = None
+    critic_coeff: Optional[float] = None
+    loss_critic_type: Optional[str] = None  # l2 | smooth_l1 | l1
+    normalize_advantage: Optional[bool] = None  # standardize Â over what the loss sees (PPO: per minibatch)
 
 
 @dataclass
@@ -86,30 +87,6 @@ class OptimConfig:
     max_grad_norm: Optional[float] = 1.0  # gradient clipping by global norm (None: off)
     epochs: int = 1  # passes over each batch
     num_minibatches: int = 1  # minibatches per pass (through the ReplayBuffer when > 1)
-
-
-@dataclass
-class TRPOConfig:
-    max_kl: float = 0.01  # δ, the trust region on the mean KL
-    cg_iterations: int = 10
-    cg_residual_tol: float = 1.0e-10
-    damping: float = 0.1  # λ in (F + λI)
-    backtrack_coeff: float = 0.8
-    max_backtracks: int = 10
-    line_search: bool = True  # false: the natural policy gradient (NPG) step
-    fisher_subsample: int = 1  # Fisher-vector products on every k-th transition
-
-
-@dataclass
-class PPOConfig:
-    clip_epsilon: float = 0.2  # ε of the clipped surrogate
-    clip_value: Optional[float] = None  # ε_V of the clipped value loss (None: unclipped)
-    normalize_advantage: bool = True  # standardize advantages per minibatch (SB3's default)
-    target_kl: Optional[float] = None  # stop a batch's epochs once the KL estimate exceeds 1.5 · target_kl
-    anneal_lr: bool = False  # learning rates × (1 − frames / total_frames)
-    anneal_clip: bool = False  # ε × (1 − frames / total_frames)
-    recompute_advantage: bool = False  # re-estimate advantages before every epoch (default: once per batch);
-    # with clip_value, V_old is then the critic of the start of each epoch, not of collection time
 
 
 @dataclass
@@ -129,8 +106,8 @@ class LoggerConfig:
 
 
 @dataclass
-class TrainConfig:
-    algorithm: str = "reinforce"
+class _CommonConfig:
+    algorithm: str = "reinforce"  # a name of pg_torchrl.algorithms.ALGORITHMS
     seed: int = 0
     device: str = "cpu"
     num_threads: int = 1  # torch intra-op threads (small nets: 1 is fastest on 2 cores)
@@ -140,10 +117,14 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)  # for TRPO: the critic's optimizer
-    trpo: TRPOConfig = field(default_factory=TRPOConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+
+
+# the schema: the common sections and one section per algorithm that has one (cfg.trpo, cfg.ppo, ...)
+TrainConfig = make_dataclass("TrainConfig", sections(), bases=(_CommonConfig,))
+TrainConfig.__module__ = __name__
+TrainConfig.__doc__ = "A run's whole configuration: the common sections and the algorithms' own (the registry's)."
 
 
 def _merge(base: DictConfig, other: Any, source: str) -> DictConfig:
@@ -198,16 +179,16 @@ def _require(cond: bool, key: str, value: Any, expected: str) -> None:
 def validate(cfg: TrainConfig) -> None:
     """Check values the types cannot: choices, ranges, the env id and whether the policy can serve its
     action space."""
-    _require(cfg.algorithm in ALGORITHMS, "algorithm", cfg.algorithm, f"one of {ALGORITHMS}")
-    _require(cfg.estimator.name in ESTIMATORS, "estimator.name", cfg.estimator.name, f"one of {ESTIMATORS}")
+    _require(cfg.algorithm in ALGORITHMS, "algorithm", cfg.algorithm, f"one of {tuple(ALGORITHMS)}")
+    _require(cfg.estimator.name in ESTIMATORS, "estimator.name", cfg.estimator.name, f"one of {tuple(ESTIMATORS)}")
     _require(cfg.logger.backend in LOGGERS, "logger.backend", cfg.logger.backend, f"one of {LOGGERS}")
     _require(cfg.model.activation in ACTIVATIONS, "model.activation", cfg.model.activation,
              f"one of {tuple(ACTIVATIONS)}")
     _require(cfg.model.continuous_distribution in CONTINUOUS_DISTRIBUTIONS, "model.continuous_distribution",
              cfg.model.continuous_distribution, f"one of {CONTINUOUS_DISTRIBUTIONS}")
     _require(cfg.model.init in INITS, "model.init", cfg.model.init, f"one of {INITS}")
-    _require(cfg.loss.loss_critic_type in CRITIC_LOSSES, "loss.loss_critic_type",
-             cfg.loss.loss_critic_type, f"one of {CRITIC_LOSSES}")
+    _require(cfg.loss.loss_critic_type in (None, *CRITIC_LOSSES), "loss.loss_critic_type",
+             cfg.loss.loss_critic_type, f"one of {CRITIC_LOSSES} or null")
     _require(0.0 <= cfg.estimator.gamma <= 1.0, "estimator.gamma", cfg.estimator.gamma, "a value in [0, 1]")
     _require(0.0 <= cfg.estimator.lmbda <= 1.0, "estimator.lmbda", cfg.estimator.lmbda, "a value in [0, 1]")
     for key, value in [
@@ -237,8 +218,9 @@ def validate(cfg: TrainConfig) -> None:
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
     _require(cfg.estimator.windows in WINDOWS, "estimator.windows", cfg.estimator.windows, f"one of {WINDOWS}")
     _require(cfg.seed >= 0, "seed", cfg.seed, "an integer >= 0")
-    _require(cfg.loss.entropy_coeff >= 0, "loss.entropy_coeff", cfg.loss.entropy_coeff, "a value >= 0")
-    _require(cfg.loss.critic_coeff >= 0, "loss.critic_coeff", cfg.loss.critic_coeff, "a value >= 0")
+    for key in ("entropy_coeff", "critic_coeff"):
+        value = getattr(cfg.loss, key)
+        _require(value is None or value >= 0, f"loss.{key}", value, "a value >= 0 or null")
     _check_device(cfg.device)
     _require(cfg.env.shaping in ("none", *POTENTIALS), "env.shaping", cfg.env.shaping,
              f"one of {('none', *POTENTIALS)}")
@@ -249,29 +231,12 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
              "false unless model.critic is true (there is no critic to share layers with)")
-    _require(cfg.algorithm not in ("a2c", "trpo", "ppo") or cfg.model.critic, "model.critic", cfg.model.critic,
+    algorithm = ALGORITHMS[cfg.algorithm]
+    _require(not algorithm.needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: {cfg.algorithm} needs a critic")
-    _require(cfg.algorithm != "trpo" or not cfg.model.shared, "model.shared", cfg.model.shared,
-             "false for TRPO (the trust-region step must move the policy's parameters only)")
-    t = cfg.trpo
-    _require(t.max_kl > 0, "trpo.max_kl", t.max_kl, "a value > 0")
-    _require(t.damping >= 0, "trpo.damping", t.damping, "a value >= 0")
-    _require(0 < t.backtrack_coeff < 1, "trpo.backtrack_coeff", t.backtrack_coeff, "a value in (0, 1)")
-    for key, value in [("trpo.cg_iterations", t.cg_iterations), ("trpo.max_backtracks", t.max_backtracks),
-                       ("trpo.fisher_subsample", t.fisher_subsample)]:
-        _require(value >= 1, key, value, "an integer >= 1")
-    p = cfg.ppo
-    _require(0 < p.clip_epsilon < 1, "ppo.clip_epsilon", p.clip_epsilon, "a value in (0, 1)")
-    _require(p.clip_value is None or p.clip_value > 0, "ppo.clip_value", p.clip_value, "a value > 0 or null")
-    _require(p.clip_value is None or cfg.model.critic, "ppo.clip_value", p.clip_value,
-             "null unless model.critic is true (it clips the critic's loss)")
-    _require(p.target_kl is None or p.target_kl > 0, "ppo.target_kl", p.target_kl, "a value > 0 or null")
-    _require(cfg.algorithm != "ppo" or cfg.optim.num_minibatches <= cfg.collector.frames_per_batch // 2,
-             "optim.num_minibatches", cfg.optim.num_minibatches,
-             f"at most collector.frames_per_batch // 2 = {cfg.collector.frames_per_batch // 2} for PPO (a minibatch "
-             "of one transition cannot be normalized)")
-    needs_critic = cfg.estimator.name in ("n_step", "gae")
-    _require(not needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
+    if algorithm.check is not None:
+        algorithm.check(cfg, _require)
+    _require(not ESTIMATORS[cfg.estimator.name].needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
     _check_env(cfg.env.id)
 

@@ -13,7 +13,7 @@ from pg_torchrl.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic
 from pg_torchrl.objectives import A2CLoss
-from pg_torchrl.pipeline import Trainer
+from pg_torchrl.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
 
 CONFIGS = Path(__file__).parent.parent / "configs"
@@ -107,7 +107,7 @@ def test_shared_trunk_config_trains(tmp_path):
     assert all(not torch.equal(a, b) for a, b in zip(before, trainer.critic.parameters()))
     assert summary["frames"] == 400
     # shared parameters sit in one optimizer group only
-    ids = [id(p) for g in trainer.updater.optimizer.param_groups for p in g["params"]]
+    ids = [id(p) for g in trainer.update.optimizer.param_groups for p in g["params"]]
     assert len(ids) == len(set(ids))
 
 

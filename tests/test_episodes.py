@@ -183,13 +183,14 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     from torchrl.collectors import Collector
 
     from pg_torchrl.config import load_config
-    from pg_torchrl.pipeline import ReinforceUpdater
+    from pg_torchrl.algorithms import ALGORITHMS
 
-    cfg = load_config(None, ["estimator.gamma=1.0", "estimator.normalize_advantage=false"])
+    cfg = load_config(None, ["estimator.gamma=1.0", "loss.normalize_advantage=false"])
     env = CountdownEnv.make()
     act = ProbabilisticActor(TensorDictModule(nn.Linear(2, 2), ["observation"], ["logits"]), in_keys=["logits"],
                              distribution_class=Categorical, return_log_prob=True)
-    updater = ReinforceUpdater(cfg, act, None, RewardToGoEstimator(gamma=1.0))
+    loss = ReinforceLoss(act).make_value_estimator(RewardToGoEstimator(gamma=1.0))
+    updater = ALGORITHMS["reinforce"].update(loss, cfg)
     trained = []
     original = ReinforceLoss.forward
 
@@ -200,7 +201,7 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     monkeypatch.setattr(ReinforceLoss, "forward", record)
     collector = Collector(env, act, frames_per_batch=4, total_frames=28, auto_register_policy_transforms=False)
     for i, batch in enumerate(collector):
-        updater(batch, i + 1)
+        updater(batch)
     collector.shutdown()
     data = torch.cat(trained)
     # the observation is (steps left before the step, 1): an uncut episode's reward-to-go equals it

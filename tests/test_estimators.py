@@ -106,15 +106,14 @@ def test_n_step_without_network_reads_values():
         NStepEstimator(gamma=0.9, n=3)(make_batch())
 
 
-def test_normalization_respects_mask():
+def test_done_and_terminated_must_be_bool_and_shaped_like_the_reward():
     td = make_batch()
-    mask = torch.zeros(3, 9, dtype=torch.bool)
-    mask[:, :5] = True
-    td["mask"] = mask
-    RewardToGoEstimator(gamma=0.9, normalize_advantage=True)(td)
-    adv = td["advantage"][mask]
-    assert abs(adv.mean().item()) < 1e-5 and abs(adv.std(correction=0).item() - 1) < 1e-4
-    assert abs(td["advantage"].mean().item()) > 1e-3  # the unmasked entries were not part of the statistics
+    bad = td.clone().set(("next", "done"), td["next", "done"].float())
+    with pytest.raises(TypeError, match=r"'done'.*must be bool, got torch.float32"):
+        RewardToGoEstimator(gamma=0.9)(bad)
+    bad = td.clone().set(("next", "terminated"), td["next", "terminated"].float())
+    with pytest.raises(TypeError, match=r"'terminated'.*must be bool"):
+        FullReturnEstimator(gamma=0.9)(bad)
 
 
 def test_set_keys_and_bad_input():

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from pg_torchrl.config import load_config
-from pg_torchrl.pipeline import Trainer
+from pg_torchrl.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 

@@ -20,7 +20,8 @@ from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic, orthogonal_init_
 from pg_torchrl.objectives import PPOClipLoss, ReinforceLoss
 from pg_torchrl.optim import flat_grad
-from pg_torchrl.pipeline import PPOUpdater, Trainer, make_estimator
+from pg_torchrl.algorithms import ALGORITHMS, make_estimator
+from pg_torchrl.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 EPS = 0.2
@@ -184,23 +185,23 @@ def updater_and_batch(cfg):
     env = make_env(cfg.env.id, cfg.env.num_envs, seed=0)
     torch.manual_seed(0)
     actor, critic = make_actor_critic(env)
-    estimator = make_estimator(cfg, critic)
+    loss = ALGORITHMS["ppo"].loss(actor, critic, cfg).make_value_estimator(make_estimator(cfg.estimator, critic))
     collector = Collector(env, actor, frames_per_batch=cfg.collector.frames_per_batch, total_frames=-1,
                           auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
-    return PPOUpdater(cfg, actor, critic, estimator), actor, batch
+    return ALGORITHMS["ppo"].update(loss, cfg), actor, batch
 
 
 def test_kl_early_stopping_stops_before_the_step(tmp_path):
     cfg = ppo_config(tmp_path, "optim.epochs=10", "optim.num_minibatches=4", "ppo.target_kl=1e-6")
     updater, _, batch = updater_and_batch(cfg)
-    logs = updater(batch, 1)
+    logs = updater(batch)
     # the first minibatch is at θ_old (KL 0): one step; the next one's KL exceeds 1.5 · 1e-6: stop
     assert logs["ppo/steps"] == 1 and logs["ppo/early_stop"] == 1.0 and logs["ppo/stop_kl"] > 1.5e-6
     cfg = ppo_config(tmp_path, "optim.epochs=3", "optim.num_minibatches=4")
     updater, _, batch = updater_and_batch(cfg)
-    logs = updater(batch, 1)
+    logs = updater(batch)
     assert logs["ppo/steps"] == 12 and logs["ppo/early_stop"] == 0.0
 
 
@@ -208,14 +209,15 @@ def test_an_early_stop_before_any_step_logs_no_gradient_norm(tmp_path):
     cfg = ppo_config(tmp_path, "optim.epochs=2", "ppo.target_kl=0.01")
     updater, _, batch = updater_and_batch(cfg)
     batch.set("action_log_prob", batch["action_log_prob"] - 0.5)  # π_old ≠ πθ: KL > 1.5 · 0.01 at once
-    logs = updater(batch, 1)
+    logs = updater(batch)
     assert logs["ppo/steps"] == 0 and logs["ppo/early_stop"] == 1.0 and math.isnan(logs["train/grad_norm"])
 
 
 def test_linear_annealing_of_lr_and_clip(tmp_path):
     cfg = ppo_config(tmp_path, "optim.epochs=1", "ppo.anneal_lr=true", "ppo.anneal_clip=true")
     updater, _, batch = updater_and_batch(cfg)
-    logs = updater(batch, 3)  # 3 × 128 of 1280 frames done
+    updater.updates = 2  # the third batch: 3 × 128 of 1280 frames done with it
+    logs = updater(batch)
     remaining = 1 - 3 * 128 / 1280
     assert all(g["lr"] == pytest.approx(1e-3 * remaining) for g in updater.optimizer.param_groups)
     assert logs["ppo/clip_epsilon"] == pytest.approx(0.2 * remaining)
@@ -228,7 +230,7 @@ def test_advantages_are_estimated_once_per_batch_unless_asked(tmp_path):
         count = []
         estimator = updater.estimator
         updater.estimator = lambda td: (count.append(1), estimator(td))[1]
-        logs = updater(batch, 1)
+        logs = updater(batch)
         assert len(count) == calls and logs["ppo/steps"] == 8
 
 

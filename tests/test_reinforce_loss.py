@@ -314,9 +314,19 @@ def test_make_value_estimator_accepts_torchrl_enum_and_warns_on_missing_critic()
         ReinforceLoss(linear_actor()).make_value_estimator("gae")
 
 
-def test_loss_trains_only_on_masked_entries():
+def test_a_mask_entry_is_not_filtered_callers_index_the_batch():
     td = batch(6)
     mask = torch.tensor([True, False, True, True, False, True])
     loss = ReinforceLoss(linear_actor())
-    masked = loss(td.clone().set("mask", mask))["loss_objective"]
-    torch.testing.assert_close(masked, loss(td[mask])["loss_objective"])
+    with_mask = loss(td.clone().set("mask", mask))["loss_objective"]
+    torch.testing.assert_close(with_mask, loss(td)["loss_objective"])
+    assert not torch.allclose(with_mask, loss(td[mask])["loss_objective"])
+
+
+def test_normalize_advantage_standardizes_over_the_input():
+    td = batch(6)
+    adv = td["advantage"]
+    act = linear_actor()
+    standardized = td.clone().set("advantage", (adv - adv.mean()) / adv.std())
+    torch.testing.assert_close(ReinforceLoss(act, normalize_advantage=True)(td)["loss_objective"],
+                               ReinforceLoss(act)(standardized)["loss_objective"])

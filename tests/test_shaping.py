@@ -5,7 +5,7 @@ from torchrl.envs import TransformedEnv
 
 from pg_torchrl.config import load_config
 from pg_torchrl.envs import VectorGymEnv, make_env, make_vector_env
-from pg_torchrl.pipeline import Trainer
+from pg_torchrl.trainer import Trainer
 from pg_torchrl.shaping import PotentialShaping, energy_potential, height_potential, make_potential
 
 

@@ -1,5 +1,5 @@
 """TRPOLoss: the surrogate and the KL at θ_old, the behaviour policy rebuilt from stored parameters,
-and the TRPO update in the pipeline."""
+and the TRPO update in the trainer."""
 from pathlib import Path
 
 import pytest
@@ -12,7 +12,7 @@ from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic
 from pg_torchrl.objectives import ReinforceLoss, TRPOLoss
 from pg_torchrl.optim import flat_grad, trust_region_step
-from pg_torchrl.pipeline import Trainer
+from pg_torchrl.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
 
 CONFIGS = Path(__file__).parent.parent / "configs"

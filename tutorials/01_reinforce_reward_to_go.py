@@ -28,7 +28,7 @@ Facts that shape the comparison (read these before the numbers):
   episodes (``FinishedEpisodes``), so the only bootstrap left is at truncations; the script counts them.
 - ``ReinforceLoss`` averages over transitions (4), not episodes; the ratio between estimators is what
   matters, not the absolute scale.
-- Standardizing the advantage over the batch (``estimator.normalize_advantage: true`` in
+- Standardizing the advantage over the batch (``loss.normalize_advantage: true`` in
   ``configs/reinforce_cartpole.yaml``) subtracts the batch mean: for the full return that is itself a
   baseline, the constant b = mean R(τ). So the Figure 1 rerun is done twice, each time with the setting
   equal in both arms: standardized (the config as shipped) and raw (the seed's plain REINFORCE). SNR is
@@ -57,7 +57,7 @@ from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import ReinforceLoss
-from pg_torchrl.pipeline import History, Trainer
+from pg_torchrl.trainer import History, Trainer
 from pg_torchrl.plotting import finite_curve, plot_curves
 from pg_torchrl.value import FullReturnEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import full_return, reward_to_go
@@ -198,7 +198,7 @@ def explained_variance(critic, batches: list[TensorDictBase], gamma: float) -> f
 
 def batch_gradient(loss: ReinforceLoss, estimator, batch: TensorDictBase, params) -> torch.Tensor:
     """ĝ = ∇θ L(θ) (eq. 4) on the finished steps of one batch, flattened over the actor's parameters.
-    The estimator writes ``advantage`` into a shallow copy, as the pipeline's updater does."""
+    The estimator writes ``advantage`` into a shallow copy, as the trainer's update does."""
     td = batch.copy()
     estimator(td)
     flat = td[td["mask"]]
@@ -245,22 +245,22 @@ def measure_gradient_variance(budget: Budget, work: Path) -> None:
           f"batch, {truncated} truncated at the time limit (the only place the critic bootstraps). "
           f"The baseline V_φ is fitted on {budget.fit_batches} other batches.\n")
 
-    loss = ReinforceLoss(actor)
+    losses = {False: ReinforceLoss(actor), True: ReinforceLoss(actor, normalize_advantage=True)}
     rows = []
     for gamma in (0.99, 1.0):
         critic = fit_baseline(fit, cfg, gamma, budget.critic_steps, seed=0)
         ev_fit, ev_held = explained_variance(critic, fit, gamma), explained_variance(critic, measure, gamma)
         print(f"γ={gamma}: baseline explained variance {ev_fit:.2f} on its fit batches, {ev_held:.2f} on the K "
               "measurement batches")
-        estimators = {
-            "full return R(τ)": FullReturnEstimator(gamma=gamma),  # eq. (1)
-            "reward-to-go Gₜ": RewardToGoEstimator(gamma=gamma),  # eq. (2)
-            "reward-to-go − V_φ(sₜ)": RewardToGoEstimator(gamma=gamma, value_network=critic),  # eq. (3)
-            "full return, standardized": FullReturnEstimator(gamma=gamma, normalize_advantage=True),
-            "reward-to-go, standardized": RewardToGoEstimator(gamma=gamma, normalize_advantage=True),
+        estimators = {  # name: (estimator, standardized by the loss)
+            "full return R(τ)": (FullReturnEstimator(gamma=gamma), False),  # eq. (1)
+            "reward-to-go Gₜ": (RewardToGoEstimator(gamma=gamma), False),  # eq. (2)
+            "reward-to-go − V_φ(sₜ)": (RewardToGoEstimator(gamma=gamma, value_network=critic), False),  # eq. (3)
+            "full return, standardized": (FullReturnEstimator(gamma=gamma), True),
+            "reward-to-go, standardized": (RewardToGoEstimator(gamma=gamma), True),
         }
-        grads = {name: torch.stack([batch_gradient(loss, est, b, params) for b in measure]).double()
-                 for name, est in estimators.items()}
+        grads = {name: torch.stack([batch_gradient(losses[std], est, b, params) for b in measure]).double()
+                 for name, (est, std) in estimators.items()}
         # paired bootstrap over batches for SNR ÷ SNR(full return): every estimator saw the same batches
         rng = np.random.default_rng(0)
         idx = rng.integers(k, size=(budget.bootstrap, k))
@@ -291,7 +291,7 @@ def measure_gradient_variance(budget: Budget, work: Path) -> None:
 # ---------------------------------------------------------------------------------------------------
 def arm_config(estimator: str, seed: int, normalize: bool, budget: Budget) -> TrainConfig:
     overrides = [*QUIET, f"collector.total_frames={budget.total_frames}", f"eval.interval={budget.eval_interval}",
-                 f"seed={seed}", f"estimator.name={estimator}", f"estimator.normalize_advantage={normalize}"]
+                 f"seed={seed}", f"estimator.name={estimator}", f"loss.normalize_advantage={normalize}"]
     path = FULL_RETURN_CONFIG if estimator == "full_return" and FULL_RETURN_CONFIG.is_file() else CONFIG
     return load_config(path, overrides)
 

@@ -93,7 +93,7 @@ from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, 
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import A2CLoss
-from pg_torchrl.pipeline import History, Trainer
+from pg_torchrl.trainer import History, Trainer
 from pg_torchrl.plotting import finite_curve, plot_curves
 from pg_torchrl.value import NStepEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import n_step_return, reward_to_go

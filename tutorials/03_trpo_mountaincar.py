@@ -70,9 +70,10 @@ from torchrl.collectors import Collector
 from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
 from pg_torchrl.envs import make_env
+from pg_torchrl.objectives.functional import standardize
 from pg_torchrl.optim import trust_region_step
 from pg_torchrl.optim.trust_region import flat_grad
-from pg_torchrl.pipeline import History, Trainer
+from pg_torchrl.trainer import History, Trainer
 from pg_torchrl.plotting import finite_curve, plot_curves
 from pg_torchrl.shaping import PotentialShaping, make_potential
 
@@ -173,10 +174,10 @@ def check_trust_region(cfg: TrainConfig, work: Path) -> None:
                           auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
-    trainer.estimator(batch)  # GAE advantages, standardized (the config's estimator)
+    trainer.estimator(batch)  # GAE advantages (the loss standardizes them: loss.normalize_advantage)
     flat = batch.reshape(-1)
-    loss = trainer.updater.loss  # TRPOLoss
-    params = trainer.updater.actor_params
+    loss = trainer.loss  # TRPOLoss
+    params = trainer.update.actor_params
     old = parameters_to_vector(params).detach().clone()
     t = cfg.trpo
 
@@ -188,7 +189,8 @@ def check_trust_region(cfg: TrainConfig, work: Path) -> None:
     # eq. (1): at θ_old the surrogate's gradient is the ordinary policy gradient (1/N) Σ ∇log π Â
     g_sur = flat_grad(-loss.surrogate_loss(flat), params)
     log_prob = trainer.actor.get_dist(flat).log_prob(flat["action"]).reshape(-1)
-    g_pg = flat_grad((log_prob * flat["advantage"].reshape(-1)).mean(), params)
+    adv = standardize(flat["advantage"]) if loss.normalize_advantage else flat["advantage"]
+    g_pg = flat_grad((log_prob * adv.reshape(-1)).mean(), params)
     rel = float((g_sur - g_pg).norm() / g_pg.norm())
     print(f"At θ_old: L(θ_old) = {-surrogate_old:+.2e} (advantages standardized to mean 0), "
           f"D̄_KL(θ_old) = {kl_old:.1e}; ‖∇L(θ_old) − (1/N)Σ∇log π Â‖ / ‖∇L‖ = {rel:.1e}.\n")

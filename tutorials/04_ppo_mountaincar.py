@@ -55,8 +55,8 @@ from torchrl.collectors import Collector
 
 from _setup import budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
-from pg_torchrl.objectives.ppo import normalize_minibatch_advantage
-from pg_torchrl.pipeline import History, Trainer
+from pg_torchrl.objectives.functional import importance_weighted_surrogate_loss, standardize
+from pg_torchrl.trainer import History, Trainer
 from pg_torchrl.plotting import finite_curve, plot_curves
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +92,12 @@ QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_inte
 # ---------------------------------------------------------------------------------------------------
 # Part 1 — one PPO update on one batch, with and without the clip (eqs. 2, 4, 5).
 # ---------------------------------------------------------------------------------------------------
+def log_ratio(actor, td) -> torch.Tensor:
+    """ρₜ = log πθ(aₜ|sₜ) − log π_old(aₜ|sₜ), ``[N, 1]`` (Categorical: one action dim)."""
+    lp = actor.get_dist(td.select(*actor.in_keys)).log_prob(td["action"])
+    return (lp - td["action_log_prob"]).unsqueeze(-1)
+
+
 def clip_at_work(cfg: TrainConfig, work: Path, epochs: int, lr_factor: float = 10.0) -> None:
     fpb = 2048
     cfg = apply_overrides(cfg, [f"optim.lr={cfg.optim.lr * lr_factor}", f"optim.critic_lr={cfg.optim.lr * lr_factor}"])
@@ -103,8 +109,8 @@ def clip_at_work(cfg: TrainConfig, work: Path, epochs: int, lr_factor: float = 1
                               auto_register_policy_transforms=False)
         batch = next(iter(collector))
         collector.shutdown()
-        updater = trainer.updater
-        updater.estimator(batch)
+        update = trainer.update
+        update.estimator(batch)
         flat = batch.reshape(-1)
         per_epoch = []
         mb_size = fpb // cfg.optim.num_minibatches
@@ -112,21 +118,19 @@ def clip_at_work(cfg: TrainConfig, work: Path, epochs: int, lr_factor: float = 1
             for i in range(cfg.optim.num_minibatches):
                 mb = flat[i * mb_size:(i + 1) * mb_size]
                 if clipped:
-                    out = updater.loss(mb)  # −L^CLIP (2) + the critic term
+                    out = update.loss(mb)  # −L^CLIP (2) + the critic term
                     loss = out["loss_objective"] + out["loss_critic"]
                 else:  # −(1/N) Σ rₜÂₜ, the same normalized advantages, the same critic term
-                    lm = updater.loss
-                    adv = normalize_minibatch_advantage(mb["advantage"])
-                    r = (lm._log_prob(mb, lm._dist(mb)) - lm._old_log_prob(mb)).exp()
-                    loss = -(r * adv).mean() + lm.critic_loss(mb)
-                updater.optimizer.zero_grad()
+                    adv = standardize(mb["advantage"])
+                    loss = importance_weighted_surrogate_loss(log_ratio(trainer.actor, mb), adv)
+                    loss = loss + update.loss.critic_loss(mb)
+                update.optimizer.zero_grad()
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(updater.params, cfg.optim.max_grad_norm)
-                updater.optimizer.step()
+                torch.nn.utils.clip_grad_norm_(update.params, cfg.optim.max_grad_norm)
+                update.optimizer.step()
             with torch.no_grad():  # measured on the whole batch with the real ε, after the epoch
                 cfg_eps = cfg.ppo.clip_epsilon
-                dist = updater.loss._dist(flat)
-                log_r = updater.loss._log_prob(flat, dist) - updater.loss._old_log_prob(flat)
+                log_r = log_ratio(trainer.actor, flat)
                 r = log_r.exp()
                 adv = flat["advantage"]
                 outward = ((adv > 0) & (r > 1 + cfg_eps)) | ((adv < 0) & (r < 1 - cfg_eps))  # eq. (4)

@@ -13,13 +13,12 @@ steps on (3) and (4); the pipeline gives actor and critic their own learning rat
 """
 from __future__ import annotations
 
-from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 
-from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.reinforce import ReinforceLoss
 
 
-class A2CLoss(PolicyGradientLoss):
+class A2CLoss(ReinforceLoss):
     """A2C loss: ``loss_objective`` (eq. 3), ``loss_critic`` (eq. 4), ``loss_entropy`` (eq. 5).
 
     Args:
@@ -32,6 +31,11 @@ class A2CLoss(PolicyGradientLoss):
         entropy_coeff: ``c_H`` (default 0.01).
         critic_coeff: ``c_V`` (default 0.5, as Stable-Baselines3's ``vf_coef``).
         loss_critic_type: ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+        normalize_advantage: standardize ``Â`` over the input (default False, as SB3's A2C).
+        diagnostics: report the detached diagnostics (default True).
+
+    The terms are :class:`~pg_torchrl.objectives.ReinforceLoss`'s with a critic: what makes A2C is the
+    n-step advantage (eq. 1-2) the estimator writes, and these defaults.
 
     Reads the actor's and critic's in_keys, ``"action"``, ``"advantage"`` and ``"value_target"`` (keys
     settable with ``.set_keys``); if ``"advantage"`` is missing, the estimator set with
@@ -65,6 +69,8 @@ class A2CLoss(PolicyGradientLoss):
         entropy_coeff: float = 0.01,
         critic_coeff: float = 0.5,
         loss_critic_type: str = "l2",
+        normalize_advantage: bool = False,
+        diagnostics: bool = True,
     ):
         if critic_network is None:
             raise ValueError("A2CLoss needs a critic_network (V_φ); for a critic-free loss use ReinforceLoss")
@@ -74,8 +80,6 @@ class A2CLoss(PolicyGradientLoss):
             entropy_coeff=entropy_coeff,
             critic_coeff=critic_coeff,
             loss_critic_type=loss_critic_type,
+            normalize_advantage=normalize_advantage,
+            diagnostics=diagnostics,
         )
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        # eq. (3), (4), (5); the advantage (2) from (1) is a constant here
-        return self._score_function_terms(tensordict)

@@ -1,6 +1,8 @@
-"""The small base shared by the policy-gradient losses: keys, log-probabilities, entropy, critic loss.
+"""The small base shared by the policy-gradient losses: keys, shape checks, log-probabilities, the critic
+and entropy terms. The formulas are the kernels of :mod:`pg_torchrl.objectives.functional`.
 
-Every ``loss_*`` term is a mean over the transitions of the batch; diagnostics are detached.
+Every ``loss_*`` term is a mean over the transitions of the batch; diagnostics are detached. Losses do not
+filter: a caller that trains on part of a batch (e.g. the finished episodes) indexes it first.
 """
 from __future__ import annotations
 
@@ -12,22 +14,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor, distributions as d
-from torch.nn import functional as F
 from torchrl.modules.distributions.utils import has_analytic_entropy
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEstimator, ValueEstimatorBase
 
-CRITIC_LOSSES = ("l2", "smooth_l1", "l1")
-
-
-def critic_distance(value: Tensor, target: Tensor, loss_critic_type: str) -> Tensor:
-    """Elementwise ``(V − R)²`` (l2), Huber (smooth_l1) or ``|V − R|`` (l1)."""
-    if loss_critic_type == "l2":
-        return (value - target).pow(2)
-    if loss_critic_type == "smooth_l1":
-        return F.smooth_l1_loss(value, target, reduction="none")
-    return (value - target).abs()
+from pg_torchrl.objectives.functional import CRITIC_LOSSES, critic_loss, explained_variance, k3_kl, standardize
 
 
 def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) -> Tensor:
@@ -42,10 +34,11 @@ def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) 
 
 
 class PolicyGradientLoss(LossModule):
-    """Base of the four losses: an actor (a ``ProbabilisticActor``), an optional critic, TorchRL's keys.
+    """Base of the losses: an actor (a ``ProbabilisticActor``), an optional critic, TorchRL's keys.
 
-    It provides ``log π_θ(a|s)`` of the stored action, the entropy, the critic term and the advantage
-    lookup; the algorithm's module writes the policy objective.
+    It provides ``log π_θ(a|s)`` of the stored action, ``log π_old(a|s)``, the per-state KL to π_old, the
+    entropy and critic terms and the advantage lookup, each checking the shapes it reads; the algorithm's
+    module writes the policy objective in :meth:`terms`.
     """
 
     @dataclass
@@ -59,9 +52,6 @@ class PolicyGradientLoss(LossModule):
             action: the action taken. Defaults to ``"action"``.
             sample_log_prob: the behaviour policy's ``log π_old(a|s)``. Defaults to ``"action_log_prob"``.
             reward, done, terminated: forwarded to the value estimator; read under ``"next"``.
-            mask: optional bool entry of the batch's shape; where present, only the entries where it is
-                True enter the loss (e.g. the finished episodes marked by ``FinishedEpisodes``).
-                Defaults to ``"mask"``.
         """
 
         advantage: NestedKey = "advantage"
@@ -72,7 +62,6 @@ class PolicyGradientLoss(LossModule):
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
-        mask: NestedKey = "mask"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -86,6 +75,8 @@ class PolicyGradientLoss(LossModule):
         entropy_coeff: float = 0.0,
         critic_coeff: float = 1.0,
         loss_critic_type: str = "l2",
+        normalize_advantage: bool = False,
+        diagnostics: bool = True,
     ):
         super().__init__()
         if not hasattr(actor_network, "get_dist"):
@@ -103,10 +94,21 @@ class PolicyGradientLoss(LossModule):
         self.entropy_coeff = float(entropy_coeff)
         self.critic_coeff = float(critic_coeff)
         self.loss_critic_type = loss_critic_type
+        self.normalize_advantage = bool(normalize_advantage)
+        self.diagnostics = bool(diagnostics)
 
     @property
     def functional(self) -> bool:
         return False
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The ``loss_*`` terms and, if ``self.diagnostics``, the detached diagnostics (see :meth:`terms`)."""
+        return self.terms(tensordict, diagnostics=self.diagnostics)
+
+    def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
+        """The loss terms of ``tensordict``; the diagnostics only when ``diagnostics`` (an update loop
+        skips them on the minibatches it does not log). The input is not modified."""
+        raise NotImplementedError
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
@@ -164,104 +166,146 @@ class PolicyGradientLoss(LossModule):
             keys += [*self.critic_network.in_keys, self.tensor_keys.value_target]
         return list(dict.fromkeys(keys))
 
-    def _advantage(self, tensordict: TensorDictBase) -> Tensor:
-        """The stored advantage, or the one the value estimator writes into ``tensordict``."""
+    def _name(self, key: NestedKey) -> str:
+        return f"{type(self).__name__}: {key!r}"
+
+    def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> Tensor:
+        value = td.get(key, None)
+        if value is None:
+            raise KeyError(f"{self._name(key)} ({what}) is missing from the input")
+        return value
+
+    def _batch_and_advantage(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
+        """The batch (a shallow copy when the estimator must write into it: the input is never modified)
+        and its constant advantage ``[*B, 1]``, standardized over the batch if ``normalize_advantage``."""
+        if tensordict.batch_dims < 1 or tensordict.batch_size.numel() == 0:
+            raise ValueError(
+                f"{type(self).__name__}: the input must be a non-empty batch of transitions, got "
+                f"batch_size={list(tensordict.batch_size)}"
+            )
         advantage = tensordict.get(self.tensor_keys.advantage, None)
         if advantage is None:
             if self._value_estimator is None:
                 raise KeyError(
-                    f"{type(self).__name__}: the input has no {self.tensor_keys.advantage!r} entry and no "
-                    "value estimator is set. Run an estimator on the batch first, or call "
-                    "loss.make_value_estimator(RewardToGoEstimator(gamma=...)) (any "
-                    "ValueEstimatorBase works)."
+                    f"{self._name(self.tensor_keys.advantage)}: the input has no advantage and no value "
+                    "estimator is set. Run an estimator on the batch first, or call "
+                    "loss.make_value_estimator(RewardToGoEstimator(gamma=...)) (any ValueEstimatorBase works)."
                 )
+            tensordict = tensordict.copy()  # the estimator writes into it
             self._value_estimator(tensordict)
             advantage = tensordict.get(self.tensor_keys.advantage)
-        if advantage.shape != (*tensordict.batch_size, 1):
-            raise ValueError(
-                f"{self.tensor_keys.advantage!r} must have shape {[*tensordict.batch_size, 1]}, "
-                f"got {list(advantage.shape)}"
-            )
-        return advantage.detach()
+        needed = [*tensordict.batch_size, 1]
+        if list(advantage.shape) != needed:
+            raise ValueError(f"{self._name(self.tensor_keys.advantage)} has shape {list(advantage.shape)}, "
+                             f"needs {needed}")
+        advantage = advantage.detach()
+        return tensordict, standardize(advantage) if self.normalize_advantage else advantage
 
     def _dist(self, tensordict: TensorDictBase) -> d.Distribution:
         return self.actor_network.get_dist(tensordict.select(*self.actor_network.in_keys, strict=False))
 
     def _log_prob(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
-        """``log π_θ(a|s)`` of the stored action, ``[*B, 1]`` (summed over action dims if the
-        distribution is not already independent over them)."""
-        action = tensordict.get(self.tensor_keys.action, None)
-        if action is None:
-            raise KeyError(f"{type(self).__name__}: the input has no {self.tensor_keys.action!r} entry")
+        """``log π_θ(a|s)`` of the stored action, ``[*B, 1]`` (summed over action dims if the distribution
+        is not already independent over them). The action must have the distribution's shape
+        ``batch_shape + event_shape`` — ``[*B]`` for a Categorical, ``[*B, k]`` for k continuous dims."""
+        key = self.tensor_keys.action
+        action = self._get(tensordict, key, "the action taken")
         if action.requires_grad:
-            raise RuntimeError(f"the stored {self.tensor_keys.action!r} requires grad; detach it")
-        log_prob = dist.log_prob(action)
-        return log_prob.reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
+            raise RuntimeError(f"{self._name(key)} requires grad; detach it")
+        needed = dist.batch_shape + dist.event_shape
+        if action.shape != needed:
+            raise ValueError(
+                f"{self._name(key)} has shape {list(action.shape)}, but the actor's {type(dist).__name__} over "
+                f"a batch of {list(tensordict.batch_size)} needs {list(needed)}"
+            )
+        return dist.log_prob(action).reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
+
+    def _old_log_prob(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
+        """``log π_old(a|s)`` as the collector stored it (a constant), ``[*B, 1]``. Accepted shapes: that of
+        ``dist.log_prob(action)``, ``[*B]`` or ``[*B, 1]``."""
+        key = self.tensor_keys.sample_log_prob
+        old = self._get(tensordict, key, "the behaviour policy's log-probabilities; the actor writes them "
+                                         "with return_log_prob=True")
+        if old.requires_grad:
+            raise RuntimeError(f"{self._name(key)} requires grad; detach it")
+        batch = list(tensordict.batch_size)
+        allowed = [list(dist.batch_shape), batch, [*batch, 1]]
+        if list(old.shape) not in allowed:
+            raise ValueError(f"{self._name(key)} has shape {list(old.shape)}, needs one of "
+                             f"{[list(s) for s in dict.fromkeys(map(tuple, allowed))]}")
+        return old.reshape(*batch, -1).sum(-1, keepdim=True)
+
+    def _kl(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
+        """Per-state ``KL(π_old(·|sₜ) ‖ πθ(·|sₜ))``, ``[*B, 1]``, differentiable in θ: analytic, with π_old
+        rebuilt from the distribution parameters the collector stored (e.g. ``"logits"``, ``"loc"`` /
+        ``"scale"``); where they are missing or no closed form exists, the k3 estimate of the stored sample
+        ``(rₜ − 1) − log rₜ`` (unbiased for aₜ ~ π_old, ≥ 0)."""
+        keys = self.actor_network.dist_params_keys
+        if all(tensordict.get(k, None) is not None for k in keys):
+            with torch.no_grad():
+                old = self.actor_network.build_dist_from_params(tensordict.select(*keys).detach())
+            try:
+                kl = d.kl_divergence(old, dist)
+            except NotImplementedError:
+                pass
+            else:
+                return kl.reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
+        return k3_kl(self._log_prob(tensordict, dist) - self._old_log_prob(tensordict, dist))
 
     def critic_loss(self, tensordict: TensorDictBase) -> Tensor:
         """``critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` alone (for update rules that train the critic apart)."""
-        out = TensorDict({}, batch_size=[])
-        self._critic_terms(tensordict, out, diagnostics=False)
-        return out["loss_critic"]
+        return self._critic_terms(tensordict, diagnostics=False)["loss_critic"]
 
-    def _critic_terms(self, tensordict: TensorDictBase, out: TensorDictBase, *, diagnostics: bool = True) -> None:
-        """``loss_critic = critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)``; ``R`` is detached, so its gradient reaches
-        only the critic. Adds the explained variance ``1 − Var[R − V]/Var[R]`` as a diagnostic."""
-        if self.critic_network is None:
-            return
-        target = tensordict.get(self.tensor_keys.value_target, None)
-        if target is None:
-            raise KeyError(
-                f"{type(self).__name__}: a critic is set but the input has no "
-                f"{self.tensor_keys.value_target!r} entry (the value estimator writes it)"
-            )
-        target = target.detach()
+    def _critic_value(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """``(V_φ(sₜ), Rₜ)``, both ``[*B, 1]``; ``R`` detached."""
+        key = self.tensor_keys.value_target
+        target = self._get(tensordict, key, "the critic's target; the value estimator writes it").detach()
+        needed = [*tensordict.batch_size, 1]
+        if list(target.shape) != needed:
+            raise ValueError(f"{self._name(key)} has shape {list(target.shape)}, needs {needed}")
         value = self.critic_network(
             tensordict.select(*self.critic_network.in_keys, strict=False)
         ).get(self.tensor_keys.value)
-        if value.shape != target.shape:
-            raise ValueError(
-                f"the critic's {self.tensor_keys.value!r} has shape {list(value.shape)} but "
-                f"{self.tensor_keys.value_target!r} has shape {list(target.shape)}"
-            )
-        out.set("loss_critic", self.critic_coeff * critic_distance(value, target, self.loss_critic_type).mean())
-        if not diagnostics:
-            return
-        with torch.no_grad():
-            var = target.var(correction=0)
-            out.set("explained_variance", 1 - (target - value).var(correction=0) / var.clamp_min(1e-8))
+        if list(value.shape) != needed:
+            raise ValueError(f"the critic's {self.tensor_keys.value!r} has shape {list(value.shape)}, needs {needed}")
+        return value, target
 
-    def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, out: TensorDictBase, *,
-                       diagnostics: bool = True) -> None:
+    def _critic_terms(self, tensordict: TensorDictBase, *, clip: float | None = None,
+                      diagnostics: bool = True) -> dict[str, Tensor]:
+        """``loss_critic = critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` (with ``clip``, the clipped form against the
+        ``"state_value"`` the estimator stored); ``R`` is detached, so its gradient reaches only the critic.
+        Adds ``explained_variance`` when ``diagnostics``. Empty without a critic."""
+        if self.critic_network is None:
+            return {}
+        value, target = self._critic_value(tensordict)
+        old = None
+        if clip is not None:
+            old = self._get(tensordict, self.tensor_keys.value,
+                            "V_old for the clipped value loss: the estimator stores it when it runs with a "
+                            "value_network (ours and TorchRL's GAE do)")
+            if old.shape != value.shape:
+                raise ValueError(f"{self._name(self.tensor_keys.value)} has shape {list(old.shape)}, "
+                                 f"needs {list(value.shape)}")
+        out = {"loss_critic": self.critic_coeff * critic_loss(value, target, self.loss_critic_type,
+                                                              old_value=old, clip=clip)}
+        if diagnostics:
+            out["explained_variance"] = explained_variance(value.detach(), target)
+            if clip is not None:
+                out["value_clip_fraction"] = ((value.detach() - old).abs() > clip).float().mean()
+        return out
+
+    def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, *,
+                       diagnostics: bool = True) -> dict[str, Tensor]:
         """``loss_entropy = −entropy_coeff · mean H[π_θ(·|sₜ)]`` when ``entropy_coeff > 0``; the entropy
         itself is reported (detached) when it has a closed form or is needed anyway."""
         if self.entropy_coeff == 0 and (not diagnostics or not has_analytic_entropy(dist)):
-            return  # a sampled estimate only for a diagnostic: not worth a draw per update
+            return {}  # a sampled estimate only for a diagnostic: not worth a draw per update
         entropy = entropy_of(dist, tensordict.batch_size)
-        out.set("entropy", entropy.detach().mean())
+        out = {"entropy": entropy.detach().mean()}
         if self.entropy_coeff > 0:
-            out.set("loss_entropy", -self.entropy_coeff * entropy.mean())
-
-    def _batch_and_advantage(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
-        """The batch (a shallow copy when the estimator must write into it: the input is never modified)
-        and its constant advantage, both restricted to the ``mask`` entries when the batch has one
-        (estimated on the whole batch first)."""
-        if tensordict.get(self.tensor_keys.advantage, None) is None:
-            tensordict = tensordict.copy()  # the estimator writes into it
-        advantage = self._advantage(tensordict)
-        mask = tensordict.get(self.tensor_keys.mask, None)
-        if mask is not None:
-            mask = mask.reshape(tensordict.shape)
-            tensordict, advantage = tensordict[mask], advantage[mask]
-        return tensordict, advantage
-
-    def _score_function_terms(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """The vanilla policy-gradient terms: ``loss_objective = −mean(log π_θ(a|s)·Â)`` with ``Â``
-        constant, plus the critic and entropy terms. The input is not modified."""
-        tensordict, advantage = self._batch_and_advantage(tensordict)
-        dist = self._dist(tensordict)
-        log_prob = self._log_prob(tensordict, dist)
-        out = TensorDict({"loss_objective": -(log_prob * advantage).mean()}, batch_size=[])
-        self._critic_terms(tensordict, out)
-        self._entropy_terms(dist, tensordict, out)
+            out["loss_entropy"] = -self.entropy_coeff * entropy.mean()
         return out
+
+    @staticmethod
+    def _output(**terms: Tensor) -> TensorDictBase:
+        return TensorDict(terms, batch_size=[])

@@ -22,21 +22,13 @@ and on the side where moving makes things worse, the gradient is the unclipped �
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
-from torch import Tensor
 
-from pg_torchrl.objectives.common import PolicyGradientLoss, critic_distance
+from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.functional import clipped_surrogate_loss, k3_kl
 
-__all__ = ["PPOClipLoss", "normalize_minibatch_advantage"]
-
-
-def normalize_minibatch_advantage(advantage: Tensor, eps: float = 1e-8) -> Tensor:
-    """``(A − mean A) / max(std A, eps)`` (eq. 6) with the unbiased std, as Stable-Baselines3 and TorchRL
-    normalize; a minibatch of one transition is returned unchanged."""
-    if advantage.numel() < 2:
-        return advantage
-    return (advantage - advantage.mean()) / advantage.std().clamp_min(eps)
+__all__ = ["PPOClipLoss"]
 
 
 class PPOClipLoss(PolicyGradientLoss):
@@ -57,8 +49,9 @@ class PPOClipLoss(PolicyGradientLoss):
             estimator stored under ``"state_value"`` when it ran (our estimators and TorchRL's GAE do).
         normalize_advantage: standardize the advantage over each input (eq. 6) — with minibatches, per
             minibatch, as SB3 does. Default False.
-        diagnostics: compute the detached diagnostics below (default True; an attribute, so an update
-            loop may switch them off for the minibatches it does not log; ``kl_approx`` is always there).
+        diagnostics: compute the detached diagnostics below in ``forward`` (default True; an update loop
+            calls ``terms(td, diagnostics=False)`` for the minibatches it does not log; ``kl_approx`` is
+            always there).
 
     Returns a TensorDict of the ``loss_*`` terms and detached diagnostics: ``clip_fraction`` (share of
     transitions with |rₜ − 1| > ε), ``kl_approx`` (eq. 5), ``ratio_mean``, ``ratio_max``, ``entropy``,
@@ -102,7 +95,8 @@ class PPOClipLoss(PolicyGradientLoss):
         diagnostics: bool = True,
     ):
         super().__init__(actor_network, critic_network, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
-                         loss_critic_type=loss_critic_type)
+                         loss_critic_type=loss_critic_type, normalize_advantage=normalize_advantage,
+                         diagnostics=diagnostics)
         if not 0 < clip_epsilon < 1:
             raise ValueError(f"clip_epsilon must be in (0, 1), got {clip_epsilon}")
         if clip_value is not None and not clip_value > 0:
@@ -111,8 +105,6 @@ class PPOClipLoss(PolicyGradientLoss):
             raise ValueError("clip_value clips the critic's loss, but no critic_network was given")
         self.clip_epsilon = float(clip_epsilon)
         self.clip_value = None if clip_value is None else float(clip_value)
-        self.normalize_advantage = bool(normalize_advantage)
-        self.diagnostics = bool(diagnostics)
 
     @property
     def in_keys(self):
@@ -121,67 +113,20 @@ class PPOClipLoss(PolicyGradientLoss):
             keys.append(self.tensor_keys.value)
         return keys
 
-    def _old_log_prob(self, td: TensorDictBase) -> Tensor:
-        old = td.get(self.tensor_keys.sample_log_prob, None)
-        if old is None:
-            raise KeyError(
-                f"PPOClipLoss needs the behaviour policy's log-probabilities {self.tensor_keys.sample_log_prob!r} "
-                "(the actor writes them with return_log_prob=True)"
-            )
-        if old.requires_grad:
-            raise RuntimeError(f"the stored {self.tensor_keys.sample_log_prob!r} requires grad; detach it")
-        return old.reshape(*td.batch_size, -1).sum(-1, keepdim=True)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        td, advantage = self._batch_and_advantage(tensordict)
-        if self.normalize_advantage:
-            advantage = normalize_minibatch_advantage(advantage)  # eq. (6)
+    def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
+        td, advantage = self._batch_and_advantage(tensordict)  # eq. (6) with normalize_advantage
         dist = self._dist(td)
-        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td)
-        ratio = log_ratio.exp()  # eq. (1)
-        eps = self.clip_epsilon
-        surrogate = torch.minimum(ratio * advantage, ratio.clamp(1 - eps, 1 + eps) * advantage)  # eq. (2)
-        out = TensorDict({"loss_objective": -surrogate.mean()}, batch_size=[])
+        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td, dist)  # log of eq. (1)
+        out = self._output(
+            loss_objective=clipped_surrogate_loss(log_ratio, advantage, self.clip_epsilon),  # −eq. (2)
+            **self._critic_terms(td, clip=self.clip_value, diagnostics=diagnostics),  # eq. (3) / (3')
+            **self._entropy_terms(dist, td, diagnostics=diagnostics),  # eq. (4)
+        )
         with torch.no_grad():
-            out.set("kl_approx", ((ratio - 1) - log_ratio).mean())  # eq. (5)
-            if self.diagnostics:
-                out.set("clip_fraction", ((ratio - 1).abs() > eps).float().mean())
+            out.set("kl_approx", k3_kl(log_ratio).mean())  # eq. (5)
+            if diagnostics:
+                ratio = log_ratio.exp()
+                out.set("clip_fraction", ((ratio - 1).abs() > self.clip_epsilon).float().mean())
                 out.set("ratio_mean", ratio.mean())
                 out.set("ratio_max", ratio.max())
-        if self.clip_value is None:
-            self._critic_terms(td, out, diagnostics=self.diagnostics)  # eq. (3)
-        else:
-            self._clipped_critic_terms(td, out)  # eq. (3')
-        self._entropy_terms(dist, td, out, diagnostics=self.diagnostics)  # eq. (4)
         return out
-
-    def _clipped_critic_terms(self, td: TensorDictBase, out: TensorDictBase) -> None:
-        """Eq. (3'): the larger (more pessimistic) of the plain and the clipped value loss per transition."""
-        key = self.tensor_keys.value
-        old = td.get(key, None)
-        if old is None:
-            raise KeyError(
-                f"clip_value needs the values stored when the advantages were estimated ({key!r}); the input "
-                "has none. Our estimators and TorchRL's GAE write them when they run with a value_network."
-            )
-        target = td.get(self.tensor_keys.value_target, None)
-        if target is None:
-            raise KeyError(f"PPOClipLoss: the input has no {self.tensor_keys.value_target!r} entry")
-        target, old = target.detach(), old.detach()
-        value = self.critic_network(td.select(*self.critic_network.in_keys, strict=False)).get(key)
-        if value.shape != target.shape or old.shape != target.shape:
-            raise ValueError(
-                f"the critic's {key!r} has shape {list(value.shape)}, the stored one {list(old.shape)} and "
-                f"{self.tensor_keys.value_target!r} {list(target.shape)}: they must agree"
-            )
-        delta = value - old
-        clipped = old + delta.clamp(-self.clip_value, self.clip_value)
-        loss = torch.maximum(critic_distance(value, target, self.loss_critic_type),
-                             critic_distance(clipped, target, self.loss_critic_type))
-        out.set("loss_critic", self.critic_coeff * loss.mean())
-        if not self.diagnostics:
-            return
-        with torch.no_grad():
-            out.set("value_clip_fraction", (delta.abs() > self.clip_value).float().mean())
-            out.set("explained_variance",
-                    1 - (target - value).var(correction=0) / target.var(correction=0).clamp_min(1e-8))

@@ -17,6 +17,7 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 
 from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.functional import score_function_loss
 
 
 class ReinforceLoss(PolicyGradientLoss):
@@ -32,6 +33,8 @@ class ReinforceLoss(PolicyGradientLoss):
         entropy_coeff: ``c_H``; 0 (default) is plain REINFORCE.
         critic_coeff: ``c_V``.
         loss_critic_type: ``"l2"``, ``"smooth_l1"`` or ``"l1"``.
+        normalize_advantage: standardize ``Â`` over the input (default False).
+        diagnostics: report the detached diagnostics (default True).
 
     Reads (keys settable with ``.set_keys``): the actor's in_keys, ``"action"``, ``"advantage"``; with a
     critic, its in_keys and ``"value_target"``. If ``"advantage"`` is missing, the estimator set with
@@ -55,6 +58,11 @@ class ReinforceLoss(PolicyGradientLoss):
         >>> out["loss_objective"].backward()
     """
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        # eq. (3), (4) with a critic, (5) with entropy_coeff > 0
-        return self._score_function_terms(tensordict)
+    def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
+        td, advantage = self._batch_and_advantage(tensordict)
+        dist = self._dist(td)
+        return self._output(
+            loss_objective=score_function_loss(self._log_prob(td, dist), advantage),  # eq. (3)
+            **self._critic_terms(td, diagnostics=diagnostics),  # eq. (4), with a critic
+            **self._entropy_terms(dist, td, diagnostics=diagnostics),  # eq. (5), with entropy_coeff > 0
+        )

@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -14,23 +12,10 @@ from torchrl.objectives.value import ValueEstimatorBase
 from pg_torchrl.value.functional import _check_gamma
 
 
-def standardize(x: Tensor, mask: Tensor | None = None, eps: float = 1e-8) -> Tensor:
-    """``(x − mean) / max(std, eps)`` over all entries, or over the entries where ``mask`` is True."""
-    if mask is None:
-        mean, std = x.mean(), x.std(correction=0)
-    else:
-        if mask.ndim == x.ndim - 1:
-            mask = mask.unsqueeze(-1)
-        sel = x[mask.expand_as(x)]
-        if sel.numel() == 0:
-            return x
-        mean, std = sel.mean(), sel.std(correction=0)
-    return (x - mean) / std.clamp_min(eps)
-
-
 class ReturnEstimatorBase(ValueEstimatorBase):
     """A return estimator: ``value_target = return``, ``advantage = return − V(sₜ)`` (or the return alone
-    when there is no critic), optionally standardized.
+    when there is no critic). Standardizing the advantage is the loss's job (``normalize_advantage``), on
+    the transitions it trains on.
 
     Subclasses implement :meth:`_returns`. Runs under ``torch.no_grad()``. Reads ``("next", "reward")``,
     ``("next", "done")``, ``("next", "terminated")``; with a ``value_network`` it also writes
@@ -38,21 +23,11 @@ class ReturnEstimatorBase(ValueEstimatorBase):
     them from those keys.
     """
 
-    @dataclass
-    class _AcceptedKeys(ValueEstimatorBase._AcceptedKeys):
-        """Adds ``mask``: an optional bool ``[*B, T, 1]`` entry; where present, only the steps where it is
-        True enter the advantage standardization statistics (e.g. padding is left out)."""
-
-        mask: NestedKey = "mask"
-
-    default_keys = _AcceptedKeys
-
     def __init__(
         self,
         *,
         gamma: float,
         value_network: TensorDictModuleBase | None = None,
-        normalize_advantage: bool = False,
         time_dim: int = -2,
         device: torch.device | None = None,
     ):
@@ -60,7 +35,6 @@ class ReturnEstimatorBase(ValueEstimatorBase):
         _check_gamma(gamma)
         # float64: the kernels scan in float64, a float32 γ would cost digits over long horizons
         self.register_buffer("gamma", torch.tensor(float(gamma), dtype=torch.float64, device=self._device))
-        self.normalize_advantage = normalize_advantage
         self.time_dim = time_dim
 
     def _get(self, td: TensorDictBase, key: NestedKey) -> Tensor:
@@ -133,8 +107,6 @@ class ReturnEstimatorBase(ValueEstimatorBase):
             value, next_value = self._values(tensordict, params, target_params)
         ret, target = self._returns(tensordict, value, next_value)
         advantage = ret if value is None else ret - value
-        if self.normalize_advantage:
-            advantage = standardize(advantage, tensordict.get(self.tensor_keys.mask, None))
         tensordict.set(self.tensor_keys.advantage, advantage)
         tensordict.set(self.tensor_keys.value_target, target)
         return tensordict
@@ -159,4 +131,10 @@ class ReturnEstimatorBase(ValueEstimatorBase):
         terminated = td.get(("next", self.tensor_keys.terminated), None)
         if terminated is None:
             terminated = done
+        for key, flag in ((self.tensor_keys.done, done), (self.tensor_keys.terminated, terminated)):
+            if flag.dtype != torch.bool:
+                raise TypeError(f"{type(self).__name__}: ('next', {key!r}) must be bool, got {flag.dtype}")
+            if flag.shape != reward.shape:
+                raise ValueError(f"{type(self).__name__}: ('next', {key!r}) has shape {list(flag.shape)}, "
+                                 f"needs that of the reward {list(reward.shape)}")
         return reward, done, terminated

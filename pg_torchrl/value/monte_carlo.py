@@ -27,7 +27,6 @@ class RewardToGoEstimator(ReturnEstimatorBase):
     Keyword Args:
         gamma: discount in ``[0, 1]``.
         value_network: optional critic writing ``"state_value"``; used as baseline and for bootstrapping.
-        normalize_advantage: standardize the advantage over the batch (over ``"mask"`` entries if present).
 
     Writes ``"advantage"`` and ``"value_target"`` (``= Gₜ``), ``[*B, T, 1]``.
 

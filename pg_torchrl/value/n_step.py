@@ -31,7 +31,6 @@ class NStepEstimator(ReturnEstimatorBase):
         windows: ``"fixed"`` or ``"rollout"``.
         value_network: the critic writing ``"state_value"``; if None, ``"state_value"`` and
             ``("next", "state_value")`` are read from the input.
-        normalize_advantage: standardize the advantage over the batch.
 
     Writes ``"advantage"``, ``"value_target"`` (``= Rₜ⁽ⁿ⁾``), and, with a critic, the values it computed.
     """
@@ -43,14 +42,12 @@ class NStepEstimator(ReturnEstimatorBase):
         n: int,
         windows: str = "fixed",
         value_network: TensorDictModuleBase | None = None,
-        normalize_advantage: bool = False,
         time_dim: int = -2,
         device=None,
     ):
         super().__init__(
             gamma=gamma,
             value_network=value_network,
-            normalize_advantage=normalize_advantage,
             time_dim=time_dim,
             device=device,
         )

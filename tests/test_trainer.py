@@ -1,4 +1,4 @@
-"""The pipeline and the CLI end to end on tiny budgets; failure paths; a CartPole learning test."""
+"""The trainer and the CLI end to end on tiny budgets; failure paths; a CartPole learning test."""
 import json
 import math
 import subprocess
@@ -10,14 +10,9 @@ import torch
 
 from pg_torchrl import cli
 from pg_torchrl.config import load_config
-from pg_torchrl.pipeline import (
-    NonFiniteLossError,
-    Trainer,
-    gradient_step,
-    load_checkpoint,
-    save_checkpoint,
-    trainer_from_checkpoint,
-)
+from pg_torchrl.checkpoint import load_checkpoint, save_checkpoint
+from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
+from pg_torchrl.updates import NonFiniteLossError, gradient_step
 
 ROOT = Path(__file__).parent.parent
 CONFIG = ROOT / "configs" / "reinforce_cartpole.yaml"
@@ -70,7 +65,7 @@ def test_checkpoint_restores_the_policy(tmp_path):
     for p, q in zip(trainer.actor.parameters(), restored.actor.parameters()):
         assert torch.equal(p, q)
     assert state["iteration"] == 3
-    assert "optimizer" in state["updater"]
+    assert "optimizer" in state["update"]
     # evaluated at iterations 2 and at the end (3), not twice at the end
     assert state["history"]["eval_frames"] == [1600, 2400]
 
@@ -95,7 +90,7 @@ def test_continuous_actions_run(tmp_path):
 
 def test_non_finite_loss_stops_naming_term_and_iteration(tmp_path, monkeypatch):
     trainer = Trainer(tiny(tmp_path))
-    loss = trainer.updater.loss
+    loss = trainer.update.loss
     original = type(loss).forward
     calls = {"n": 0}
 
@@ -213,8 +208,8 @@ def test_resume_restores_optimizer_state(tmp_path):
     trainer = Trainer(tiny(tmp_path))
     trainer.train()
     resumed, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt", resume=True)
-    a = trainer.updater.optimizer.state_dict()["state"]
-    b = resumed.updater.optimizer.state_dict()["state"]
+    a = trainer.update.optimizer.state_dict()["state"]
+    b = resumed.update.optimizer.state_dict()["state"]
     assert a.keys() == b.keys() and all(torch.equal(a[k]["exp_avg"], b[k]["exp_avg"]) for k in a)
     assert resumed.frames == trainer.frames and resumed.iteration == trainer.iteration
 
@@ -260,11 +255,11 @@ def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
     trainer = Trainer(tiny(tmp_path, "collector.frames_per_batch=128", "collector.total_frames=256",
                            "env.num_envs=2"))
     trainer.train()
-    assert trainer.updater.episodes.carried_steps > 0  # 64-step rows cut CartPole episodes
+    assert trainer.update.episodes.carried_steps > 0  # 64-step rows cut CartPole episodes
     resumed, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt", ["collector.total_frames=384"],
                                          resume=True)
-    resumed.updater.episodes._carry = trainer.updater.episodes._carry  # as if the carry had been restored
-    resumed.updater.episodes._carry_valid = trainer.updater.episodes._carry_valid
+    resumed.update.episodes._carry = trainer.update.episodes._carry  # as if the carry had been restored
+    resumed.update.episodes._carry_valid = trainer.update.episodes._carry_valid
     resumed.train()  # start() must drop it before the restarted env's first batch
     assert resumed.frames == 384
     fe = FinishedEpisodes()
@@ -278,7 +273,7 @@ def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
 
 
 def test_history_first_reach_and_finite_curve():
-    from pg_torchrl.pipeline import History
+    from pg_torchrl.trainer import History
     from pg_torchrl.plotting import finite_curve
 
     h = History(eval_frames=[10, 20, 30], eval_return=[100.0, 480.0, 500.0], eval_std=[0, 0, 0])

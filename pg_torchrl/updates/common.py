@@ -1,0 +1,79 @@
+"""What every update rule shares: the checked gradient step, and the base with its counter and state."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import LossModule
+
+__all__ = ["NonFiniteLossError", "gradient_step", "Update"]
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term or gradient became NaN or infinite; raised before the optimizer step."""
+
+
+def gradient_step(
+    losses: TensorDictBase, optimizer: torch.optim.Optimizer, params: list[torch.nn.Parameter] | None = None,
+    max_grad_norm: float | None = None, iteration: int | None = None,
+) -> float:
+    """Sum the ``loss_*`` terms, check each is finite, backprop, check the gradient norm is finite, clip
+    at ``max_grad_norm`` (None: no clipping), step. ``params`` defaults to the optimizer's parameters.
+    A non-finite term or gradient raises :class:`NonFiniteLossError` naming it (and ``iteration``, if
+    given) before anything is stepped. Returns the gradient norm before clipping."""
+    if params is None:
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+    where = f" at iteration {iteration}" if iteration is not None else ""
+    terms = {k: v for k, v in losses.items() if k.startswith("loss_")}
+    total = sum(terms.values())
+    if not torch.isfinite(total):  # one check for all: a non-finite term makes the sum non-finite
+        # the culprit term, or the sum itself when finite terms overflow together
+        name, value = next(((k, v) for k, v in terms.items() if not torch.isfinite(v).all()), ("the summed loss", total))
+        raise NonFiniteLossError(f"{name} is {value.item()}{where}; stopped before the optimizer step")
+    optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    if max_grad_norm is not None:
+        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)  # the norm before clipping
+    else:
+        norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
+    if not torch.isfinite(norm):
+        raise NonFiniteLossError(
+            f"the gradient norm of {' + '.join(terms)} is {norm.item()}{where}; stopped before the optimizer step"
+        )
+    optimizer.step()
+    return float(norm)
+
+
+class Update:
+    """An update rule: ``update(batch) -> dict[str, float]`` on one collected ``[B, T]`` batch.
+
+    Built from a loss, its optimizer(s) and plain keyword arguments; it knows no config. The advantages
+    come from ``estimator``, by default the loss's value estimator (set it first with
+    ``loss.make_value_estimator(...)``). ``updates`` counts the batches it has been called on (the
+    iteration that errors name, and what schedules read); ``state_dict()`` / ``load_state_dict()`` hold it
+    with the optimizer state, so a resumed run continues.
+    """
+
+    def __init__(self, loss: LossModule, optimizer: torch.optim.Optimizer, estimator=None):
+        self.loss, self.optimizer = loss, optimizer
+        self.estimator = estimator if estimator is not None else loss.value_estimator
+        self.params = [p for group in optimizer.param_groups for p in group["params"]]  # clipped together
+        self.updates = 0
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+        logs = self.step(batch, self.updates)
+        self.updates += 1
+        return logs
+
+    def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
+        """The update of the ``index``-th batch (0-based)."""
+        raise NotImplementedError
+
+    def start(self) -> None:
+        """Called when a new collector starts (the envs were reset)."""
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = state["updates"]

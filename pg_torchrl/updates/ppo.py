@@ -1,0 +1,182 @@
+"""PPO: epochs × minibatches on the clipped surrogate, KL early stopping, schedules; and the adaptive-β
+update of the KL-penalized surrogate."""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+
+import torch
+from tensordict import TensorDictBase
+
+from pg_torchrl.data import Minibatches
+from pg_torchrl.objectives import KLPenaltyLoss, PPOClipLoss
+from pg_torchrl.updates.common import Update, gradient_step
+
+__all__ = ["PPOUpdate", "KLPenaltyUpdate", "linear_schedule"]
+
+Schedule = Callable[[int], float]
+
+
+def linear_schedule(frames_per_batch: int, total_frames: int) -> Schedule:
+    """``i ↦ max(0, 1 − (i + 1)·frames_per_batch / total_frames)``: the remaining fraction of the budget
+    after the ``i``-th batch (0-based) — SB3's linear schedule, as a factor."""
+    return lambda i: max(0.0, 1.0 - (i + 1) * frames_per_batch / total_frames)
+
+
+class PPOUpdate(Update):
+    """PPO's update of one collected batch: estimate advantages and value targets (once, or before every
+    epoch with ``recompute_advantage`` — with the critic as it is then, which also makes the clipped value
+    loss's V_old that epoch's critic), then ``epochs`` passes of ``num_minibatches`` minibatches drawn
+    without replacement from a ``ReplayBuffer``, one gradient step each.
+
+    Args:
+        loss: a :class:`~pg_torchrl.objectives.PPOClipLoss` (or :class:`~pg_torchrl.objectives.KLPenaltyLoss`
+            through :class:`KLPenaltyUpdate`) with its value estimator set.
+        optimizer: over the actor's and critic's parameters.
+
+    Keyword Args:
+        epochs, num_minibatches: default 10 and 32 (SB3's ``n_epochs``; its batch_size 64 of 2048).
+        max_grad_norm: gradient clipping by global norm (default 0.5, SB3's; None: off).
+        target_kl: early stopping: before each step the minibatch's k3 estimate of KL(π_old ‖ πθ) is compared
+            with ``kl_stop_factor · target_kl`` (1.5: SB3's and Spinning Up's rule) and the update of this
+            batch ends there, without that step. None (default): off.
+        lr_schedule: ``i ↦ factor`` on every parameter group's initial learning rate for the ``i``-th batch
+            (0-based), as ``torch.optim.lr_scheduler.LambdaLR``; e.g. :func:`linear_schedule`. None: constant.
+        clip_epsilon: ε for each batch: a value, or ``i ↦ ε``; written into ``loss.clip_epsilon`` before the
+            batch. None (default): the loss's own, unchanged.
+        recompute_advantage: re-estimate before every epoch (default False: once per batch).
+        estimator: overrides the loss's value estimator.
+
+    Returns (logged): the means of the loss terms and diagnostics over the last epoch's minibatches (over all
+    steps taken when ``target_kl`` is set) as ``train/<name>``, ``train/grad_norm`` (mean), ``ppo/steps``,
+    ``ppo/early_stop``, ``ppo/stop_kl`` (when stopped), ``ppo/clip_epsilon``, ``ppo/lr``.
+
+    Example (PPO by hand; see the README for the whole loop)::
+
+        update = PPOUpdate(loss, torch.optim.Adam(loss.parameters(), lr=3e-4), epochs=10, num_minibatches=32,
+                           target_kl=0.02, lr_schedule=linear_schedule(2048, 1_000_000))
+        for batch in collector:
+            logs = update(batch)
+    """
+
+    kl_key = "kl_approx"  # the loss's output that early stopping reads
+
+    def __init__(
+        self, loss: PPOClipLoss | KLPenaltyLoss, optimizer: torch.optim.Optimizer, *, epochs: int = 10,
+        num_minibatches: int = 32, max_grad_norm: float | None = 0.5, target_kl: float | None = None,
+        kl_stop_factor: float = 1.5, lr_schedule: Schedule | None = None,
+        clip_epsilon: float | Schedule | None = None, recompute_advantage: bool = False, estimator=None,
+    ):
+        super().__init__(loss, optimizer, estimator)
+        if target_kl is not None and not target_kl > 0:
+            raise ValueError(f"target_kl must be > 0 or None, got {target_kl}")
+        self.epochs, self.num_minibatches, self.max_grad_norm = epochs, num_minibatches, max_grad_norm
+        self.target_kl, self.kl_stop_factor = target_kl, kl_stop_factor
+        self.lr_schedule, self.clip_epsilon = lr_schedule, clip_epsilon
+        self.recompute_advantage = recompute_advantage
+        self.initial_lrs = [group["lr"] for group in optimizer.param_groups]
+        self.minibatches = Minibatches(epochs=1 if recompute_advantage else epochs, num_minibatches=num_minibatches)
+
+    def _schedule(self, index: int) -> None:
+        """Set lr and ε for the ``index``-th batch."""
+        if self.lr_schedule is not None:
+            factor = self.lr_schedule(index)
+            for group, lr in zip(self.optimizer.param_groups, self.initial_lrs):
+                group["lr"] = lr * factor
+        if self.clip_epsilon is not None:
+            eps = self.clip_epsilon(index) if callable(self.clip_epsilon) else self.clip_epsilon
+            self.loss.clip_epsilon = max(float(eps), 1e-8)
+
+    def _passes(self, batch: TensorDictBase) -> Iterator[Iterator[TensorDictBase]]:
+        """One iterator of minibatches per pass over the batch (estimating before each pass if asked), of
+        only the entries the loss reads (a third of the collector's: cheaper to buffer and slice)."""
+        keys = self.loss.in_keys
+        for _ in range(self.epochs if self.recompute_advantage else 1):
+            self.estimator(batch)
+            yield self.minibatches(batch.reshape(-1).select(*keys))
+
+    def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
+        self._schedule(index)
+        per_epoch = min(self.num_minibatches, batch.batch_size.numel())
+        total = self.epochs * per_epoch
+        # diagnostics (clip fraction, entropy, explained variance, ...) cost ~10% of a step: computed on
+        # the last epoch only, whose means are logged — or on every step when the KL is watched
+        diag_from = 0 if self.target_kl is not None else total - per_epoch
+        sums: dict[str, float] = {}
+        steps, diag_steps, grad_norms, stopped = 0, 0, 0.0, False
+        for minibatches in self._passes(batch):
+            for mb in minibatches:
+                diagnostics = steps >= diag_from
+                out = self.loss.terms(mb, diagnostics=diagnostics)
+                if self.target_kl is not None and float(out[self.kl_key]) > self.kl_stop_factor * self.target_kl:
+                    stopped = True
+                    break
+                grad_norms += gradient_step(out, self.optimizer, self.params, self.max_grad_norm, index + 1)
+                steps += 1
+                if diagnostics:
+                    diag_steps += 1
+                    for k, v in out.items():
+                        sums[k] = sums.get(k, 0.0) + float(v.detach())
+            if stopped:
+                break
+        logs = {f"train/{k}": v / diag_steps for k, v in sums.items()}
+        logs.update({"train/grad_norm": grad_norms / steps if steps else math.nan, "ppo/steps": float(steps),
+                     "ppo/early_stop": float(stopped), "ppo/lr": self.optimizer.param_groups[0]["lr"]})
+        if hasattr(self.loss, "clip_epsilon"):
+            logs["ppo/clip_epsilon"] = self.loss.clip_epsilon
+        if stopped:
+            logs["ppo/stop_kl"] = float(out[self.kl_key])
+        return logs
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        if hasattr(self.loss, "clip_epsilon"):
+            state["clip_epsilon"] = self.loss.clip_epsilon
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if "clip_epsilon" in state:
+            self.loss.clip_epsilon = state["clip_epsilon"]
+
+
+class KLPenaltyUpdate(PPOUpdate):
+    """The KL-penalized surrogate's update (:class:`~pg_torchrl.objectives.KLPenaltyLoss`): PPOUpdate's
+    epochs × minibatches, no early stop, then the PPO paper's adaptive β on the batch's
+    d = D̄_KL(π_old ‖ π_new): ``d > 1.5·target_kl → β ← 2β``, ``d < target_kl / 1.5 → β ← β / 2``.
+
+    Keyword Args:
+        target_kl: d_targ (default 0.01, the PPO paper's best setting); None keeps β fixed.
+        the others: as :class:`PPOUpdate` (``target_kl`` here is β's target, not an early stop).
+
+    Returns PPOUpdate's logs and ``kl_penalty/kl`` (d), ``kl_penalty/beta`` (β for the next batch).
+    """
+
+    def __init__(self, loss: KLPenaltyLoss, optimizer: torch.optim.Optimizer, *, target_kl: float | None = 0.01,
+                 epochs: int = 10, num_minibatches: int = 32, max_grad_norm: float | None = 0.5,
+                 lr_schedule: Schedule | None = None, recompute_advantage: bool = False, estimator=None):
+        super().__init__(loss, optimizer, epochs=epochs, num_minibatches=num_minibatches,
+                         max_grad_norm=max_grad_norm, lr_schedule=lr_schedule,
+                         recompute_advantage=recompute_advantage, estimator=estimator)
+        if target_kl is not None and not target_kl > 0:
+            raise ValueError(f"target_kl must be > 0 or None, got {target_kl}")
+        self.beta_target = target_kl
+
+    def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
+        logs = super().step(batch, index)
+        with torch.no_grad():
+            kl = float(self.loss.terms(batch.reshape(-1).select(*self.loss.in_keys), diagnostics=False)["kl"])
+        if self.beta_target is not None:
+            if kl > 1.5 * self.beta_target:
+                self.loss.beta *= 2.0
+            elif kl < self.beta_target / 1.5:
+                self.loss.beta /= 2.0
+        logs.update({"kl_penalty/kl": kl, "kl_penalty/beta": self.loss.beta})
+        return logs
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "beta": self.loss.beta}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.loss.beta = state["beta"]

@@ -1,0 +1,73 @@
+"""REINFORCE and A2C: estimate once, then gradient steps on the score-function loss."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import LossModule
+
+from pg_torchrl.data import FinishedEpisodes, Minibatches
+from pg_torchrl.updates.common import Update, gradient_step
+
+__all__ = ["ScoreFunctionUpdate"]
+
+
+class ScoreFunctionUpdate(Update):
+    """Score-function methods (:class:`~pg_torchrl.objectives.ReinforceLoss`,
+    :class:`~pg_torchrl.objectives.A2CLoss`): estimate the advantages on the batch once, then
+    ``epochs × num_minibatches`` gradient steps on the loss (1 × 1 by default: one step per batch; more go
+    through a ``ReplayBuffer``).
+
+    Args:
+        loss: the loss, with its value estimator set.
+        optimizer: over the actor's (and critic's) parameters.
+
+    Keyword Args:
+        epochs, num_minibatches: passes over the batch and minibatches per pass (default 1, 1).
+        max_grad_norm: gradient clipping by global norm (default None: off).
+        episodes: a :class:`~pg_torchrl.data.FinishedEpisodes` for critic-free returns: only finished
+            episodes are trained on, the unfinished ones are carried to the next batch (its ``"mask"`` is
+            applied here, once). None (default): every transition is used (with a critic the estimator
+            bootstraps at the cuts).
+        estimator: overrides the loss's value estimator.
+
+    Returns (logged): ``train/transitions``, ``train/grad_norm`` of the last step, and the loss terms and
+    diagnostics of the last minibatch as ``train/<name>``.
+
+    Example:
+        >>> update = ScoreFunctionUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-2),
+        ...                              episodes=FinishedEpisodes())            # doctest: +SKIP
+        >>> logs = update(batch)                                                # doctest: +SKIP
+    """
+
+    def __init__(
+        self, loss: LossModule, optimizer: torch.optim.Optimizer, *, epochs: int = 1, num_minibatches: int = 1,
+        max_grad_norm: float | None = None, episodes: FinishedEpisodes | None = None, estimator=None,
+    ):
+        super().__init__(loss, optimizer, estimator)
+        self.max_grad_norm = max_grad_norm
+        self.episodes = episodes
+        self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
+
+    def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
+        if self.episodes is not None:
+            batch = self.episodes(batch)  # [B, carried + T]
+        self.estimator(batch)
+        if self.episodes is not None:  # the finished transitions; the mask has done its work
+            mask_key = self.episodes.mask_key
+            flat = batch[batch.get(mask_key)].exclude(mask_key)
+        else:
+            flat = batch.reshape(-1)
+        n = flat.batch_size.numel()  # (TensorDict.numel() is 1 for an empty batch)
+        logs: dict[str, float] = {"train/transitions": float(n)}
+        if n == 0:
+            return logs  # no episode has finished yet: nothing unbiased to train on
+        for mb in self.minibatches(flat):
+            out = self.loss(mb)
+            logs["train/grad_norm"] = gradient_step(out, self.optimizer, self.params, self.max_grad_norm, index + 1)
+        logs.update({f"train/{k}": float(v.detach()) for k, v in out.items()})
+        return logs
+
+    def start(self) -> None:
+        # a new collector resets the envs: carried pieces of episodes can never finish
+        if self.episodes is not None:
+            self.episodes.reset()

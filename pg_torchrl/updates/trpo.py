@@ -1,0 +1,100 @@
+"""TRPO: one trust-region step on the actor, then the critic fit with its own optimizer."""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from pg_torchrl._defaults import default_of
+from pg_torchrl.data import Minibatches
+from pg_torchrl.objectives import TRPOLoss
+from pg_torchrl.optim import trust_region_step
+from pg_torchrl.updates.common import NonFiniteLossError, Update, gradient_step
+
+__all__ = ["TRPOUpdate"]
+
+
+def _step_default(name: str):
+    return default_of(trust_region_step, name)
+
+
+class TRPOUpdate(Update):
+    """TRPO: estimate advantages once, take one trust-region step on the actor
+    (:func:`~pg_torchrl.optim.trust_region_step` on :meth:`TRPOLoss.surrogate_loss` and
+    :meth:`TRPOLoss.mean_kl`), then fit the critic for ``epochs × num_minibatches`` minibatches of the value
+    targets with ``critic_optimizer``, as the references do.
+
+    Args:
+        loss: a :class:`~pg_torchrl.objectives.TRPOLoss` with its value estimator set.
+        critic_optimizer: over the critic's parameters only (the actor moves by the trust-region step).
+
+    Keyword Args:
+        max_kl, cg_iterations, cg_residual_tol, damping, backtrack_coeff, max_backtracks, line_search: the
+            trust-region step's (defaults: :func:`~pg_torchrl.optim.trust_region_step`'s).
+        fisher_subsample: Fisher-vector products on every k-th transition (default 1: all).
+        epochs, num_minibatches, max_grad_norm: the critic fit (default 1, 1, None).
+        estimator: overrides the loss's value estimator.
+
+    Returns (logged): ``trpo/accepted``, ``trpo/backtracks``, ``trpo/kl``, ``trpo/improvement``,
+    ``trpo/improvement_ratio``, ``trpo/cg_residual``, ``train/critic_grad_norm``, ``train/loss_critic``.
+
+    Example (TRPO by hand, with the README's collector)::
+
+        loss = TRPOLoss(actor, critic).make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic,
+                                                                  vectorized=True))
+        update = TRPOUpdate(loss, torch.optim.Adam(critic.parameters(), lr=1e-3), max_kl=0.01, epochs=10)
+        for batch in collector:
+            logs = update(batch)
+    """
+
+    def __init__(
+        self, loss: TRPOLoss, critic_optimizer: torch.optim.Optimizer, *,
+        max_kl: float = _step_default("max_kl"),
+        cg_iterations: int = _step_default("cg_iterations"),
+        cg_residual_tol: float = _step_default("cg_residual_tol"),
+        damping: float = _step_default("damping"),
+        backtrack_coeff: float = _step_default("backtrack_coeff"),
+        max_backtracks: int = _step_default("max_backtracks"),
+        line_search: bool = _step_default("line_search"),
+        fisher_subsample: int = 1,
+        epochs: int = 1, num_minibatches: int = 1, max_grad_norm: float | None = None, estimator=None,
+    ):
+        super().__init__(loss, critic_optimizer, estimator)
+        actor = {id(p) for p in loss.actor_network.parameters()}
+        shared = [p for p in loss.critic_network.parameters() if id(p) in actor]
+        if shared:
+            raise ValueError("TRPOUpdate: actor and critic share parameters; the trust-region step must move the "
+                             "policy's parameters only")
+        self.actor_params = [p for p in loss.actor_network.parameters() if p.requires_grad]
+        self.step_kwargs = dict(max_kl=max_kl, cg_iterations=cg_iterations, cg_residual_tol=cg_residual_tol,
+                                damping=damping, backtrack_coeff=backtrack_coeff, max_backtracks=max_backtracks,
+                                line_search=line_search)
+        if fisher_subsample < 1:
+            raise ValueError(f"fisher_subsample must be >= 1, got {fisher_subsample}")
+        self.fisher_subsample = fisher_subsample
+        self.max_grad_norm = max_grad_norm
+        self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
+
+    def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
+        self.estimator(batch)
+        flat = batch.reshape(-1)
+        fisher = flat[:: self.fisher_subsample]
+        try:
+            res = trust_region_step(
+                self.actor_params,
+                lambda: self.loss.surrogate_loss(flat),
+                lambda: self.loss.mean_kl(flat),
+                fisher_kl_fn=(lambda: self.loss.mean_kl(fisher)) if self.fisher_subsample > 1 else None,
+                **self.step_kwargs,
+            )
+        except FloatingPointError as err:
+            raise NonFiniteLossError(f"loss_objective: {err} at iteration {index + 1}") from None
+        logs = {"trpo/accepted": float(res.accepted), "trpo/backtracks": float(res.backtracks),
+                "trpo/kl": res.kl, "trpo/improvement": res.improvement,
+                "trpo/improvement_ratio": res.improvement_ratio, "trpo/cg_residual": res.cg_residual}
+        critic_data = flat.select(*self.loss.critic_network.in_keys, self.loss.tensor_keys.value_target)
+        for mb in self.minibatches(critic_data):
+            critic_loss = TensorDict({"loss_critic": self.loss.critic_loss(mb)}, [])
+            logs["train/critic_grad_norm"] = gradient_step(
+                critic_loss, self.optimizer, self.params, self.max_grad_norm, index + 1)
+        logs["train/loss_critic"] = float(critic_loss["loss_critic"].detach())
+        return logs
