@@ -49,7 +49,7 @@ class CollectorConfig:
 
 @dataclass
 class EstimatorConfig:
-    name: str = "reward_to_go"  # reward_to_go | full_return | n_step | gae
+    name: str = next(iter(ESTIMATORS))  # a name of pg_torchrl.algorithms.ESTIMATORS (default: its first)
     gamma: float = 0.99
     n: int = 5  # n_step horizon
     windows: str = "fixed"  # n_step: fixed (every step looks n ahead) | rollout (SB3's A2C: n-step segments)
@@ -107,7 +107,7 @@ class LoggerConfig:
 
 @dataclass
 class _CommonConfig:
-    algorithm: str = "reinforce"  # a name of pg_torchrl.algorithms.ALGORITHMS
+    algorithm: str = next(iter(ALGORITHMS))  # a name of pg_torchrl.algorithms.ALGORITHMS (default: its first)
     seed: int = 0
     device: str = "cpu"
     num_threads: int = 1  # torch intra-op threads (small nets: 1 is fastest on 2 cores)

@@ -1,0 +1,60 @@
+"""The registry is the one place that names algorithms and estimators; defaults have one source."""
+import inspect
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+import pg_torchrl.config as config_module
+from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, TRPOConfig, make_estimator
+from pg_torchrl.config import ConfigError, load_config
+from pg_torchrl.objectives import A2CLoss, TRPOLoss
+from pg_torchrl.optim import trust_region_step
+from pg_torchrl.trainer import Trainer
+
+CONFIGS = Path(__file__).parent.parent / "configs"
+
+
+def test_config_module_names_no_algorithm_or_estimator():
+    source = inspect.getsource(config_module)
+    named = [n for n in (*ALGORITHMS, *ESTIMATORS) if f'"{n}"' in source or f"'{n}'" in source]
+    assert not named, f"config.py names {named}: that knowledge belongs to the registry"
+
+
+def test_unknown_estimator_fails_instead_of_falling_through():
+    with pytest.raises(ValueError, match=r"unknown estimator 'gea'; expected one of \('reward_to_go'"):
+        make_estimator(SimpleNamespace(name="gea", gamma=0.99), None)
+    with pytest.raises(ConfigError, match="estimator.name='gea'"):
+        load_config(CONFIGS / "ppo_cartpole.yaml", ["estimator.name=gea"])
+
+
+def test_every_algorithm_has_a_config_section_where_it_has_one_and_a_config_file():
+    cfg = load_config(None)
+    for name, entry in ALGORITHMS.items():
+        if entry.section is not None:
+            assert isinstance(getattr(cfg, name), entry.section)
+        assert any(load_config(p).algorithm == name for p in CONFIGS.glob(f"{name}_*.yaml")), name
+
+
+def test_defaults_come_from_the_signatures():
+    sig = inspect.signature(trust_region_step).parameters
+    for key, value in vars(TRPOConfig()).items():
+        if key in sig:
+            assert value == sig[key].default, key
+    # loss.* left null: the loss class's own defaults (A2C: entropy 0.01, critic 0.5; TRPO: critic 1.0)
+    a2c = Trainer(load_config(None, ["algorithm=a2c", "model.critic=true", "estimator.name=n_step",
+                                     "logger.backend=none"]), run_dir="/tmp/unused").loss
+    assert isinstance(a2c, A2CLoss) and (a2c.entropy_coeff, a2c.critic_coeff) == (0.01, 0.5)
+    trpo = Trainer(load_config(None, ["algorithm=trpo", "model.critic=true", "estimator.name=gae",
+                                      "logger.backend=none"]), run_dir="/tmp/unused")
+    assert isinstance(trpo.loss, TRPOLoss) and trpo.loss.critic_coeff == 1.0
+    assert trpo.update.step_kwargs["max_kl"] == sig["max_kl"].default
+
+
+def test_algorithm_checks_run_from_the_registry():
+    with pytest.raises(ConfigError, match="model.shared=True: expected false for trpo"):
+        load_config(CONFIGS / "trpo_cartpole.yaml", ["model.shared=true"])
+    with pytest.raises(ConfigError, match="ppo_kl.target_kl=-1.0"):
+        load_config(CONFIGS / "ppo_kl_cartpole.yaml", ["ppo_kl.target_kl=-1.0"])
+    with pytest.raises(ConfigError, match="model.critic=False: expected true: ppo_kl needs a critic"):
+        load_config(CONFIGS / "ppo_kl_cartpole.yaml", ["model.critic=false"])

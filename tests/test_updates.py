@@ -1,0 +1,111 @@
+"""The config-free update rules: what importing them pulls in, their state for resumes, schedules, the mask
+applied once, TRPO's refusal of a shared trunk and its entropy term."""
+import copy
+import subprocess
+import sys
+
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.objectives.value import GAE
+
+from pg_torchrl.data import FinishedEpisodes
+from pg_torchrl.envs import make_env
+from pg_torchrl.models import make_actor, make_actor_critic
+from pg_torchrl.objectives import PPOClipLoss, ReinforceLoss, TRPOLoss
+from pg_torchrl.updates import PPOUpdate, ScoreFunctionUpdate, TRPOUpdate, gradient_step, linear_schedule
+from pg_torchrl.value import RewardToGoEstimator
+
+
+def test_losses_estimators_and_updates_import_nothing_heavier():
+    code = ("import sys, pg_torchrl.objectives, pg_torchrl.value, pg_torchrl.updates, pg_torchrl.optim; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('omegaconf', 'matplotlib', 'hydra') "
+            "or m in ('pg_torchrl.trainer', 'pg_torchrl.config', 'pg_torchrl.algorithms', 'pg_torchrl.cli')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
+
+
+def batches(n, actor, frames=128, seed=0):
+    env = make_env("CartPole-v1", 4, seed=seed)
+    collector = Collector(env, actor, frames_per_batch=frames, total_frames=n * frames,
+                          auto_register_policy_transforms=False)
+    out = [b.clone() for b in collector]
+    collector.shutdown()
+    return out
+
+
+def ppo(actor, critic, **kwargs):
+    loss = PPOClipLoss(actor, critic, normalize_advantage=True)
+    loss.make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
+    return PPOUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), epochs=2, num_minibatches=4, **kwargs)
+
+
+def test_a_restored_update_continues_exactly():
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 4, seed=0)
+    actor, critic = make_actor_critic(env)
+    data = batches(3, actor)
+    kwargs = dict(lr_schedule=linear_schedule(128, 384), clip_epsilon=lambda i: 0.2 * (1 - i / 3))
+    first = ppo(actor, critic, **kwargs)
+    for b in data[:2]:
+        first(b.clone())
+    state = copy.deepcopy(first.state_dict())
+    params = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+    torch.manual_seed(1)
+    logs = first(data[2].clone())
+    after = [p.detach().clone() for p in [*actor.parameters(), *critic.parameters()]]
+    # a new update on fresh copies of the networks, restored from the state after two batches
+    actor2, critic2 = make_actor_critic(env)
+    actor2.load_state_dict(params[0]), critic2.load_state_dict(params[1])
+    second = ppo(actor2, critic2, **kwargs)
+    second.load_state_dict(state)
+    assert second.updates == 2
+    torch.manual_seed(1)
+    logs2 = second(data[2].clone())
+    assert logs2 == logs and logs["ppo/lr"] == pytest.approx(1e-3 * (1 - 3 * 128 / 384))
+    assert logs["ppo/clip_epsilon"] == pytest.approx(0.2 / 3)
+    for a, b in zip(after, [*actor2.parameters(), *critic2.parameters()]):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_score_function_update_trains_on_the_finished_transitions_without_the_mask():
+    torch.manual_seed(0)
+    actor = make_actor(make_env("CartPole-v1", 4, seed=0))
+    loss = ReinforceLoss(actor, normalize_advantage=True).make_value_estimator(RewardToGoEstimator(gamma=0.99))
+    seen = []
+    original = type(loss).forward
+    update = ScoreFunctionUpdate(loss, torch.optim.Adam(actor.parameters()), episodes=FinishedEpisodes())
+    type(loss).forward = lambda self, td: (seen.append(td), original(self, td))[1]
+    try:
+        logs = [update(b) for b in batches(2, actor, frames=256)]
+    finally:
+        type(loss).forward = original
+    assert all("mask" not in td.keys() for td in seen)
+    assert [td.shape[0] for td in seen] == [lg["train/transitions"] for lg in logs]
+    assert all((td["next", "done"].any() for td in seen))
+
+
+def test_trpo_update_refuses_a_shared_trunk_and_steps_with_the_entropy_bonus():
+    env = make_env("CartPole-v1", 4, seed=0)
+    actor, critic = make_actor_critic(env, shared=True)
+    with pytest.raises(ValueError, match="share parameters"):
+        TRPOUpdate(TRPOLoss(actor, critic).make_value_estimator(
+            GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True)), torch.optim.Adam(critic.parameters()))
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(env)
+    (b,) = batches(1, actor)
+    GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True)(b)
+    flat = b.reshape(-1)
+    plain, bonus = TRPOLoss(actor, critic), TRPOLoss(actor, critic, entropy_coeff=0.1)
+    entropy = actor.get_dist(flat.select("observation")).entropy().mean()
+    torch.testing.assert_close(bonus.surrogate_loss(flat), plain.surrogate_loss(flat) - 0.1 * entropy)
+
+
+def test_gradient_step_defaults_to_the_optimizers_parameters():
+    p, q = torch.nn.Parameter(torch.ones(2)), torch.nn.Parameter(torch.ones(2))
+    opt = torch.optim.SGD([{"params": [p]}, {"params": [q]}], lr=1.0)
+    from tensordict import TensorDict
+
+    norm = gradient_step(TensorDict({"loss_objective": (3 * p).sum() + (4 * q).sum()}, []), opt)
+    assert norm == pytest.approx((2 * 9 + 2 * 16) ** 0.5)
+    torch.testing.assert_close(p.data, torch.full((2,), -2.0))
