@@ -7,8 +7,8 @@ comes from stepping many envs per call in one process. :class:`VectorGymEnv` ste
 id — with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any
 batched env, and ``terminated`` / ``truncated`` are kept apart. It also keeps each episode's running
 true return and length (``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and
-``StepCounter`` transforms write) in numpy: the two transforms cost ~0.23 ms per collector step here,
-a quarter of the step (measured: 8.8k → 11.4k frames/s on CartPole ×8 with the policy).
+``StepCounter`` transforms write) in numpy, which is cheaper than the two transforms (docs/benchmarks.md,
+"The fast paths and what they were measured to save").
 """
 from __future__ import annotations
 
@@ -186,8 +186,8 @@ class VectorGymEnv(EnvBase):
         """``EnvBase.step_and_maybe_reset`` without its generic machinery: step, write ``"next"``, build the
         next root (the input's root entries updated with the next observation, flags and episode
         statistics) and reset the done sub-envs in place. The same outputs as the stock method (tested
-        against it); ~20% of a collector step saved on CartPole ×8. Falls back to the stock method when
-        hooks, compilation or native autoreset are in play."""
+        against it: tests/test_envs.py); faster (docs/benchmarks.md, "The fast paths"). Falls back to the
+        stock method when hooks, compilation or native autoreset are in play."""
         d = self.__dict__
         if d.get("_compiled_step_and_maybe_reset") or d.get("_torchrl_native_autoreset") or \
                 self._post_step_mdp_hooks is not None or self.run_type_checks or \

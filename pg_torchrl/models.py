@@ -57,8 +57,8 @@ class PolicyActor(ProbabilisticActor):
     log-probability) whose forward takes a short path in the collector's case: sampling
     (``ExplorationType.RANDOM``) with no ``tensordict_out``. There it calls the network on the observation
     tensor directly and samples with TorchRL's own ``sample_and_log_prob``, skipping the generic
-    dispatch of ``TensorDictSequential`` (≈ 40% of the policy's time per collector step with a 64×64
-    MLP). Same keys, same values and the same random draws as the stock forward (tested); every other
+    dispatch of ``TensorDictSequential`` (docs/benchmarks.md, "The fast paths"). Same keys, same values and
+    the same random draws as the stock forward (tested: tests/test_envs.py); every other
     call (deterministic evaluation, ``get_dist`` in the losses) is the stock one."""
 
     def forward(self, *args, **kwargs):

@@ -211,7 +211,7 @@ class Trainer:
         )
         # The collector steps the very module we train when it runs in this process on this device: then
         # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
-        # (0.36 ms an update, 6% of A2C's 40-frame iteration).
+        # (docs/benchmarks.md, "The fast paths").
         sync_weights = collector.policy is not self.actor
         bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
         bar.update(self.frames)

@@ -99,8 +99,8 @@ class PPOUpdate(Update):
         self._schedule(index)
         per_epoch = min(self.num_minibatches, batch.batch_size.numel())
         total = self.epochs * per_epoch
-        # diagnostics (clip fraction, entropy, explained variance, ...) cost ~10% of a step: computed on
-        # the last epoch only, whose means are logged — or on every step when the KL is watched
+        # diagnostics (clip fraction, entropy, explained variance, ...) are computed on the last epoch only,
+        # whose means are logged — or on every step when the KL is watched (docs/benchmarks.md, "The fast paths")
         diag_from = 0 if self.target_kl is not None else total - per_epoch
         sums: dict[str, float] = {}
         steps, diag_steps, grad_norms, stopped = 0, 0, 0.0, False
