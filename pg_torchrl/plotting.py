@@ -32,15 +32,7 @@ def plot_history(history, *, title: str, path: str | Path) -> Path:
     if history.eval_frames:
         m, s = np.asarray(history.eval_return), np.asarray(history.eval_std)
         ax.errorbar(history.eval_frames, m, yerr=s, fmt="o-", capsize=3, label="evaluation (deterministic)")
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("episode return (true)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, ax, "episode return (true)", title, path)
 
 
 def finite_curve(x, y) -> tuple[np.ndarray, np.ndarray]:
@@ -67,6 +59,11 @@ def plot_curves(
         mean = ys.mean(0)
         ax.plot(grid, mean, label=f"{label} ({len(runs)} seeds)")
         ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2)
+    return _finish(plt, fig, ax, ylabel, title, path)
+
+
+def _finish(plt, fig, ax, ylabel: str, title: str, path: str | Path) -> Path:
+    """Labels, grid, legend; save (atomically) and close."""
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
