@@ -1,4 +1,4 @@
-"""``pg-torchrl train | evaluate | plot``.
+"""pg-torchrl train | resume | evaluate | plot: policy-gradient training on TorchRL.
 
     pg-torchrl train configs/ppo_cartpole.yaml seed=3 ppo.target_kl=0.02
     pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
@@ -88,7 +88,12 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pg-torchrl", description=__doc__.split("\n")[0])
+    from pg_torchrl.algorithms import ALGORITHMS
+
+    epilog = "algorithms (the config's `algorithm`):\n" + "\n".join(
+        f"  {name:10s} {entry.summary}" for name, entry in ALGORITHMS.items())
+    parser = argparse.ArgumentParser(prog="pg-torchrl", description=__doc__.split("\n")[0], epilog=epilog,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train from a YAML config with key=value overrides")
     p.add_argument("config", help="a YAML file, e.g. configs/ppo_cartpole.yaml")

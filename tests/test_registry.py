@@ -58,3 +58,14 @@ def test_algorithm_checks_run_from_the_registry():
         load_config(CONFIGS / "ppo_kl_cartpole.yaml", ["ppo_kl.target_kl=-1.0"])
     with pytest.raises(ConfigError, match="model.critic=False: expected true: ppo_kl needs a critic"):
         load_config(CONFIGS / "ppo_kl_cartpole.yaml", ["model.critic=false"])
+
+
+def test_cli_help_lists_the_registry(capsys):
+    from pg_torchrl import cli
+
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    assert "train | resume | evaluate | plot" in out and "``" not in out
+    for name, entry in ALGORITHMS.items():
+        assert f"{name}" in out and entry.summary in out
