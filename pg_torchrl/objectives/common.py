@@ -33,6 +33,33 @@ def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) 
     return h.reshape(*batch_shape, -1).sum(-1, keepdim=True)
 
 
+def build_value_estimator(value_type, hyperparams: dict, *, critic: TensorDictModuleBase | None,
+                          owner: str) -> ValueEstimatorBase:
+    """What :meth:`PolicyGradientLoss.make_value_estimator` accepts, as an estimator instance."""
+    if value_type is None:
+        raise ValueError(f"{owner} has no default value estimator: pass one, e.g. "
+                         "loss.make_value_estimator(RewardToGoEstimator(gamma=0.99))")
+    if isinstance(value_type, ValueEstimators):  # TorchRL's enum: GAE, TD0, TD1, TDLambda
+        kind = value_type
+        classes = {ValueEstimators.GAE: GAE, ValueEstimators.TD0: TD0Estimator,
+                   ValueEstimators.TD1: TD1Estimator, ValueEstimators.TDLambda: TDLambdaEstimator}
+        if kind not in classes:
+            raise ValueError(f"value estimator {kind} is not supported by {owner}")
+        hyperparams = {**default_value_kwargs(kind), **hyperparams}
+        if kind == ValueEstimators.GAE:
+            hyperparams.setdefault("vectorized", True)  # TorchRL's GAE loops in Python otherwise
+        value_type = classes[kind]
+    if isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase):
+        return value_type(**{"value_network": critic, **hyperparams})
+    if not isinstance(value_type, ValueEstimatorBase):
+        raise TypeError(f"value_type must be a ValueEstimatorBase instance or subclass, or a ValueEstimators "
+                        f"member, got {value_type!r}")
+    if value_type.value_network is None and critic is not None:
+        warnings.warn(f"{type(value_type).__name__} has no value_network but {owner} has a critic: the advantage "
+                      "will not use the critic as baseline; pass value_network=critic", stacklevel=3)
+    return value_type
+
+
 class PolicyGradientLoss(LossModule):
     """Base of the losses: an actor (a ``ProbabilisticActor``), an optional critic, TorchRL's keys.
 
@@ -123,39 +150,12 @@ class PolicyGradientLoss(LossModule):
 
     def make_value_estimator(self, value_type=None, **hyperparams):
         """Set the estimator that writes the advantage when the input has none: an instance of
-        :class:`~torchrl.objectives.value.ValueEstimatorBase` (ours or TorchRL's, e.g. ``GAE``) or a
-        subclass with its hyperparameters (``value_network`` defaults to this loss's critic)."""
-        if value_type is None:
-            raise ValueError(
-                f"{type(self).__name__} has no default value estimator: pass one, e.g. "
-                "loss.make_value_estimator(RewardToGoEstimator(gamma=0.99))"
-            )
-        if isinstance(value_type, ValueEstimators):  # TorchRL's enum: GAE, TD0, TD1, TDLambda
-            kind = value_type
-            classes = {ValueEstimators.GAE: GAE, ValueEstimators.TD0: TD0Estimator,
-                       ValueEstimators.TD1: TD1Estimator, ValueEstimators.TDLambda: TDLambdaEstimator}
-            if kind not in classes:
-                raise ValueError(f"value estimator {kind} is not supported by {type(self).__name__}")
-            hyperparams = {**default_value_kwargs(kind), **hyperparams}
-            if kind == ValueEstimators.GAE:
-                hyperparams.setdefault("vectorized", True)  # TorchRL's GAE loops in Python otherwise
-            value_type = classes[kind]
-        if isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase):
-            hyperparams.setdefault("value_network", self.critic_network)
-            value_type = value_type(**hyperparams)
-        elif not isinstance(value_type, ValueEstimatorBase):
-            raise TypeError(
-                f"value_type must be a ValueEstimatorBase instance or subclass, or a ValueEstimators "
-                f"member, got {value_type!r}"
-            )
-        elif value_type.value_network is None and self.critic_network is not None:
-            warnings.warn(
-                f"{type(value_type).__name__} has no value_network but {type(self).__name__} has a critic: "
-                "the advantage will not use the critic as baseline; pass value_network=critic",
-                stacklevel=2,
-            )
-        self._value_estimator = value_type
-        self.value_type = type(value_type)
+        :class:`~torchrl.objectives.value.ValueEstimatorBase` (ours or TorchRL's, e.g. ``GAE``), a subclass
+        with its hyperparameters, or a TorchRL ``ValueEstimators`` member (``value_network`` defaults to
+        this loss's critic). Returns the loss."""
+        self._value_estimator = build_value_estimator(value_type, hyperparams, critic=self.critic_network,
+                                                      owner=type(self).__name__)
+        self.value_type = type(self._value_estimator)
         self._forward_value_estimator_keys()
         return self
 
