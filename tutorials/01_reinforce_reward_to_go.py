@@ -51,14 +51,14 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
-from _setup import budget_and_output
+from _common import eval_curves, fit_critic, results_table, train_curves
+from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, load_config
 from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.envs import make_env
-from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import finite_curve, plot_curves
+from pg_torchrl.plotting import plot_curves
 from pg_torchrl.value import FullReturnEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import full_return, reward_to_go
 
@@ -86,10 +86,6 @@ BUDGETS = {
     "full": Budget(seeds=tuple(range(8)), total_frames=160_000, eval_interval=2, pretrain_frames=20_000,
                    fit_batches=10, grad_batches=50, critic_steps=2000, bootstrap=2000),
 }
-
-# Every Trainer run below: no logger files, no progress bar, no intermediate checkpoints.
-QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
-
 
 # ---------------------------------------------------------------------------------------------------
 # Part 2 — the code that implements (1)–(3), checked on a batch small enough to do by hand.
@@ -162,36 +158,17 @@ def collect_finished_batches(actor, cfg: TrainConfig, n_batches: int, seed: int)
     return batches
 
 
-def fit_baseline(batches: list[TensorDictBase], cfg: TrainConfig, gamma: float, steps: int, seed: int):
-    """V_φ(s) by least squares on the reward-to-go targets Gₜ of finished episodes (eq. 3). The targets
-    are standardized for the fit and the scale is folded back into the last layer, so V_φ is in return
-    units as the estimator needs."""
-    torch.manual_seed(seed)
+def finished_returns(batches: list[TensorDictBase], gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The finished steps of ``batches``: their states ``[N, 4]`` and reward-to-go Gₜ (eq. 2) ``[N, 1]``."""
     obs = torch.cat([b["observation"][b["mask"]] for b in batches])
-    target = torch.cat([reward_to_go(b["next", "reward"], b["next", "done"], gamma)[b["mask"]] for b in batches])
-    env = make_env(cfg.env.id, 1)
-    critic = make_critic(env, hidden_sizes=cfg.model.hidden_sizes, activation=cfg.model.activation)
-    env.close()
-    net = critic.module
-    m, s = target.mean(), target.std().clamp_min(1e-6)
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    for _ in range(steps):
-        idx = torch.randint(len(obs), (1024,))
-        loss = (net(obs[idx]) - (target[idx] - m) / s).pow(2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        net[-1].weight.mul_(s)
-        net[-1].bias.mul_(s).add_(m)
-    return critic
+    g = torch.cat([reward_to_go(b["next", "reward"], b["next", "done"], gamma)[b["mask"]] for b in batches])
+    return obs, g
 
 
 def explained_variance(critic, batches: list[TensorDictBase], gamma: float) -> float:
     """1 − Var[G − V] / Var[G] over the finished steps of ``batches``."""
     with torch.no_grad():
-        obs = torch.cat([b["observation"][b["mask"]] for b in batches])
-        g = torch.cat([reward_to_go(b["next", "reward"], b["next", "done"], gamma)[b["mask"]] for b in batches])
+        obs, g = finished_returns(batches, gamma)
         v = critic.module(obs)
     return float(1 - (g - v).var() / g.var())
 
@@ -248,7 +225,9 @@ def measure_gradient_variance(budget: Budget, work: Path) -> None:
     losses = {False: ReinforceLoss(actor), True: ReinforceLoss(actor, normalize_advantage=True)}
     rows = []
     for gamma in (0.99, 1.0):
-        critic = fit_baseline(fit, cfg, gamma, budget.critic_steps, seed=0)
+        # eq. (3): V_φ by least squares on the fit batches' Gₜ, with the config's critic architecture
+        critic = fit_critic(*finished_returns(fit, gamma), env_id=cfg.env.id, hidden_sizes=cfg.model.hidden_sizes,
+                            activation=cfg.model.activation, steps=budget.critic_steps, seed=0)
         ev_fit, ev_held = explained_variance(critic, fit, gamma), explained_variance(critic, measure, gamma)
         print(f"γ={gamma}: baseline explained variance {ev_fit:.2f} on its fit batches, {ev_held:.2f} on the K "
               "measurement batches")
@@ -325,9 +304,8 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
     fpb, total = 4000, budget.total_frames
     for setting, normalize in settings.items():
         suffix = "" if normalize else "_raw"
-        train = {f"{label}": [finite_curve(h.frames, h.train_return) for h, _ in results[(setting, label)]] for label in arms}
-        evals = {f"{label}": [finite_curve(h.eval_frames, h.eval_return) for h, _ in results[(setting, label)]]
-                 for label in arms}
+        by_arm = {label: results[(setting, label)] for label in arms}
+        train, evals = train_curves(by_arm), eval_curves(by_arm)
         title = f"REINFORCE on CartPole-v1, normalize_advantage={normalize}"
         pngs.append(plot_curves(train, grid=np.linspace(fpb, total, 100), path=out_dir / f"reinforce_reward_to_go{suffix}.png",
                                 title=f"{title}\ntraining episodes (mean, min–max over seeds)",
@@ -338,21 +316,10 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
                                 title=f"{title}\ndeterministic evaluation (mean, min–max over seeds)",
                                 ylabel="evaluation return (10 episodes)"))
 
-    print(f"\n| normalize_advantage | estimator | final eval return, mean ± std over seeds | mean eval return "
-          f"over the run | env steps to first eval ≥ {SOLVED:.0f}, per seed | reached |")
-    print("|---|---|---|---|---|---|")
-    for setting, normalize in settings.items():
-        for label in arms:
-            runs = results[(setting, label)]
-            final = np.array([s["eval_return"] for _, s in runs])
-            over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-            reach = [h.first_reach(SOLVED) for h, _ in runs]
-            per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
-            n_reached = sum(r is not None for r in reach)
-            print(f"| {normalize} | {label} | {final.mean():.1f} ± {final.std():.1f} | "
-                  f"{over_run.mean():.1f} ± {over_run.std():.1f} | {per_seed} | {n_reached}/{len(reach)} |")
-    print("\n(std over seeds with ddof=0; 'mean eval return over the run' averages each seed's evaluations, a "
-          "learning-speed summary.)\n")
+    rows = {(str(normalize), label): results[(setting, label)]
+            for setting, normalize in settings.items() for label in arms}
+    print()
+    print(results_table(rows, columns=["normalize_advantage", "estimator"], solved=SOLVED))
     return pngs
 
 

@@ -88,13 +88,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from _setup import budget_and_output
+from _common import eval_curves, fit_critic, results_table, train_curves
+from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, load_config
 from pg_torchrl.envs import make_env
-from pg_torchrl.models import make_critic
 from pg_torchrl.objectives import A2CLoss
 from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import finite_curve, plot_curves
+from pg_torchrl.plotting import plot_curves
 from pg_torchrl.value import NStepEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import n_step_return, reward_to_go
 
@@ -127,10 +127,6 @@ BUDGETS = {
                    states=256, rollouts=32, grad_batches=128, fit_batches=64,
                    fit_steps=2000),
 }
-
-# Every Trainer run below: no logger files, no progress bar, no intermediate checkpoints.
-QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
-
 
 def label(n: float) -> str:
     return "∞" if n == INF else str(n)
@@ -328,29 +324,13 @@ def as_batch(data: TensorDict, envs: slice) -> TensorDict:
                       batch_size=w.batch_size)
 
 
-def fit_critic(data: TensorDict, steps: int, seed: int):
-    """A second critic for the same policy: V(s) by least squares on the Monte Carlo returns Gₜ of
-    separate batches (complete episodes). The targets are standardized for the fit, and the scale is
-    folded back into the last layer."""
-    torch.manual_seed(seed)
+def fit_mc_critic(data: TensorDict, steps: int, seed: int):
+    """A second critic for the same policy: V(s) by least squares on the Monte Carlo returns Gₜ of the
+    windows of separate batches (``collect_independent_batches``: complete episodes)."""
     obs = data["observation"][:, :STEPS_PER_BATCH].reshape(-1, 4)
     target = reward_to_go(data["reward"], data["done"], GAMMA)[:, :STEPS_PER_BATCH].reshape(-1, 1)
-    env = make_env("CartPole-v1", 1)
-    critic = make_critic(env, hidden_sizes=[64, 64], activation="tanh")
-    env.close()
-    net = critic.module
-    m, s = target.mean(), target.std().clamp_min(1e-6)
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    for _ in range(steps):
-        idx = torch.randint(len(obs), (1024,))
-        loss = (net(obs[idx]) - (target[idx] - m) / s).pow(2).mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        net[-1].weight.mul_(s)
-        net[-1].bias.mul_(s).add_(m)
-    return critic
+    return fit_critic(obs, target, env_id="CartPole-v1", hidden_sizes=[64, 64], activation="tanh", steps=steps,
+                      seed=seed)
 
 
 def trace_stats(g: torch.Tensor) -> tuple[float, float]:
@@ -438,7 +418,7 @@ def measure_bias_variance(base: TrainConfig, budget: Budget, work: Path) -> dict
     n_params = sum(p.numel() for p in actor.parameters() if p.requires_grad)
     start = time.perf_counter()
     fit_data = collect_independent_batches(actor, [trainer.critic], budget.fit_batches, 500, 500, seed=999)
-    critics = {"A2C's own": trainer.critic, "fitted to G": fit_critic(fit_data, budget.fit_steps, seed=0)}
+    critics = {"A2C's own": trainer.critic, "fitted to G": fit_mc_critic(fit_data, budget.fit_steps, seed=0)}
     fit_seconds = time.perf_counter() - start
     print("## Part 3 — bias and variance of the advantage for one fixed policy and two fixed critics\n")
     print(f"Fixed policy: {CONFIG.name} as shipped after {summary['frames']} env steps (seed 0); deterministic eval "
@@ -596,9 +576,8 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
     print(f"(all runs: {time.perf_counter() - start:.0f} s)\n")
 
     total = budget.total_frames
-    legend = {name: f"{name[2:]}-step" for name in results}  # plot_curves appends "(n=<seeds>)"
-    train = {legend[k]: [finite_curve(h.frames, h.train_return) for h, _ in runs] for k, runs in results.items()}
-    evals = {legend[k]: [finite_curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in results.items()}
+    by_legend = {f"{name[2:]}-step": runs for name, runs in results.items()}  # plot_curves appends "(<k> seeds)"
+    train, evals = train_curves(by_legend), eval_curves(by_legend)
     title = f"A2C on CartPole-v1, {NUM_ENVS} envs × {STEPS_PER_BATCH} steps per batch, fixed n-step windows"
     pngs = [
         plot_curves(train, grid=np.linspace(fpb, total, 100), path=out_dir / "a2c_n_step.png",
@@ -608,18 +587,7 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
                     title=f"{title}\ndeterministic evaluation (mean, min–max over seeds; legend n = seeds)",
                     ylabel="evaluation return (10 episodes)"),
     ]
-    print(f"| n | final eval return, mean ± std over seeds | mean eval return over the run | env steps to first eval "
-          f"≥ {SOLVED:.0f}, per seed | reached |")
-    print("|---|---|---|---|---|")
-    for name, runs in results.items():
-        final = np.array([s["eval_return"] for _, s in runs])
-        over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-        reach = [h.first_reach(SOLVED) for h, _ in runs]
-        per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
-        print(f"| {name[2:]} | {final.mean():.1f} ± {final.std():.1f} | {over_run.mean():.1f} ± {over_run.std():.1f} | "
-              f"{per_seed} | {sum(r is not None for r in reach)}/{len(reach)} |")
-    print("\n(std over seeds with ddof=0; 'mean eval return over the run' averages each seed's evaluations, a "
-          "learning-speed summary.)\n")
+    print(results_table({(name[2:],): runs for name, runs in results.items()}, columns=["n"], solved=SOLVED))
     return pngs
 
 

@@ -67,14 +67,15 @@ from tensordict import TensorDictBase
 from torch.nn.utils import parameters_to_vector
 from torchrl.collectors import Collector
 
-from _setup import budget_and_output
+from _common import eval_curves, eval_means_table, results_table, train_curves
+from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
 from pg_torchrl.envs import make_env
 from pg_torchrl.objectives.functional import standardize
 from pg_torchrl.optim import trust_region_step
 from pg_torchrl.optim.trust_region import flat_grad
 from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import finite_curve, plot_curves
+from pg_torchrl.plotting import plot_curves
 from pg_torchrl.shaping import PotentialShaping, make_potential
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,10 +98,6 @@ BUDGETS = {
     "tiny": Budget(seeds=(0, 1), total_frames=EVAL_EVERY),
     "full": Budget(seeds=(0, 1, 2, 3), total_frames=30 * EVAL_EVERY),
 }
-
-# Every Trainer run below: no logger files, no progress bar, no intermediate checkpoints.
-QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
-
 
 # ---------------------------------------------------------------------------------------------------
 # Part 2a — the shaping of eqs. (6)–(7), checked on recorded episodes.
@@ -265,8 +262,7 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
     print(f"(all runs: {time.perf_counter() - start:.0f} s)\n")
 
     total = budget.total_frames
-    evals = {k: [finite_curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in results.items()}
-    train = {k: [finite_curve(h.frames, h.train_return) for h, _ in runs] for k, runs in results.items()}
+    evals, train = eval_curves(results), train_curves(results)
     title = "MountainCar-v0, height shaping (scale 30) for training, true return"
     pngs = [
         plot_curves(evals, grid=np.linspace(EVAL_EVERY, total, 100), path=out_dir / "trpo_mountaincar.png",
@@ -276,25 +272,9 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
                     title=f"{title}\ntraining episodes, stochastic policy (mean, min–max over seeds)",
                     ylabel="true training episode return"),
     ]
-    print(f"| algorithm | final eval return, mean ± std over seeds | mean eval return over the run | best eval "
-          f"return, mean over seeds | env steps to first eval ≥ {SOLVED:.0f}, per seed | reached |")
-    print("|---|---|---|---|---|---|")
-    for name, runs in results.items():
-        final = np.array([s["eval_return"] for _, s in runs])
-        over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-        best = np.array([max(h.eval_return) for h, _ in runs])
-        reach = [h.first_reach(SOLVED) for h, _ in runs]
-        per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
-        print(f"| {name} | {final.mean():.1f} ± {final.std():.1f} | {over_run.mean():.1f} ± {over_run.std():.1f} | "
-              f"{best.mean():.1f} | {per_seed} | {sum(r is not None for r in reach)}/{len(reach)} |")
-    print("\n(std over seeds with ddof=0; 'mean eval return over the run' averages each seed's evaluations, a "
-          "learning-speed summary; −200 means the flag was never reached in any evaluation episode.)\n")
-    print("| env steps | " + " | ".join(results) + " |")
-    print("|---" * (1 + len(results)) + "|")
-    for i, frames in enumerate(results["TRPO"][0][0].eval_frames):
-        cells = [f"{np.mean([h.eval_return[i] for h, _ in runs]):.1f}" for runs in results.values()]
-        print(f"| {frames} | " + " | ".join(cells) + " |")
-    print("\n(mean eval return over seeds at each evaluation.)\n")
+    print(results_table({(name,): runs for name, runs in results.items()}, columns=["algorithm"], solved=SOLVED,
+                        best=True, note="−200 means the flag was never reached in any evaluation episode"))
+    print(eval_means_table(results))
     return pngs
 
 

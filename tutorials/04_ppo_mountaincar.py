@@ -53,11 +53,12 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from _setup import budget_and_output
+from _common import eval_curves, eval_means_table, results_table
+from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
 from pg_torchrl.objectives.functional import importance_weighted_surrogate_loss, standardize
 from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import finite_curve, plot_curves
+from pg_torchrl.plotting import plot_curves
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {  # the four arms, in the seed's order
@@ -84,10 +85,6 @@ BUDGETS = {
     "tiny": Budget(seeds=(0,), total_frames=EVAL_EVERY),
     "full": Budget(seeds=(0, 1, 2), total_frames=30 * EVAL_EVERY),
 }
-
-# Every Trainer run below: no logger files, no progress bar, no intermediate checkpoints.
-QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
-
 
 # ---------------------------------------------------------------------------------------------------
 # Part 1 — one PPO update on one batch, with and without the clip (eqs. 2, 4, 5).
@@ -197,33 +194,17 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
 
     pngs = []
     for setting, by_algo in results.items():
-        evals = {k: [finite_curve(h.eval_frames, h.eval_return) for h, _ in runs] for k, runs in by_algo.items()}
         pngs.append(plot_curves(
-            evals, grid=np.linspace(EVAL_EVERY, budget.total_frames, 100), path=out_dir / f"ppo_mountaincar_{setting}.png",
+            eval_curves(by_algo), grid=np.linspace(EVAL_EVERY, budget.total_frames, 100),
+            path=out_dir / f"ppo_mountaincar_{setting}.png",
             title=f"MountainCar-v0, {setting} training reward, true return\ndeterministic evaluation "
                   "(mean, min–max over seeds)", ylabel="true evaluation return (10 episodes)"))
         print(f"### {setting} training reward\n")
-        print(f"| algorithm | final eval return, mean ± std over seeds | mean eval return over the run | best eval "
-              f"return, mean over seeds | env steps to first eval ≥ {SOLVED:.0f}, per seed | reached | frames/s |")
-        print("|---|---|---|---|---|---|---|")
-        for name, runs in by_algo.items():
-            final = np.array([s["eval_return"] for _, s in runs])
-            over_run = np.array([np.mean(finite_curve(h.eval_frames, h.eval_return)[1]) for h, _ in runs])
-            best = np.array([max(h.eval_return) for h, _ in runs])
-            reach = [h.first_reach(SOLVED) for h, _ in runs]
-            per_seed = ", ".join("not reached" if r is None else str(r) for r in reach)
-            fps = np.mean([s["fps"] for _, s in runs])
-            print(f"| {name} | {final.mean():.1f} ± {final.std():.1f} | {over_run.mean():.1f} ± {over_run.std():.1f} | "
-                  f"{best.mean():.1f} | {per_seed} | {sum(r is not None for r in reach)}/{len(reach)} | {fps:.0f} |")
-        print("\n(std over seeds with ddof=0; 'mean eval return over the run' averages each seed's evaluations, a "
-              "learning-speed summary; −200: the flag was never reached in any evaluation episode; frames/s "
-              f"while training, {workers} run(s) sharing the machine.)\n")
-        print("| env steps | " + " | ".join(by_algo) + " |")
-        print("|---" * (1 + len(by_algo)) + "|")
-        for i, frames in enumerate(by_algo["PPO"][0][0].eval_frames):
-            cells = [f"{np.mean([h.eval_return[i] for h, _ in runs]):.1f}" for runs in by_algo.values()]
-            print(f"| {frames} | " + " | ".join(cells) + " |")
-        print("\n(mean eval return over seeds at each evaluation.)\n")
+        print(results_table({(name,): runs for name, runs in by_algo.items()}, columns=["algorithm"],
+                            solved=SOLVED, best=True, fps=True,
+                            note="−200: the flag was never reached in any evaluation episode; frames/s while "
+                                 f"training, {workers} run(s) sharing the machine"))
+        print(eval_means_table(by_algo))
     return pngs
 
 

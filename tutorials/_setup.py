@@ -1,4 +1,5 @@
-"""What every tutorial reads from its environment: the budget and where its figures go.
+"""How every tutorial is set up: the budget and where its figures go, read from its environment, and the
+overrides that keep its Trainer runs quiet.
 
     PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI) | full (default)
     PG_TORCHRL_TUTORIAL_OUT=<dir>   figures' directory (default: docs/figures/ for full, a temp dir for tiny)
@@ -10,6 +11,9 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# Every Trainer run in a tutorial: no logger files, no progress bar, no intermediate checkpoints.
+QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]
 
 
 def budget_and_output(budgets: dict, tutorial: str):
