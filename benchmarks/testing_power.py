@@ -1,6 +1,6 @@
 """The power and false-alarm rate of ``pg_torchrl.testing.assert_unbiased_gradient`` at its defaults.
 
-    python -m benchmarks.testing_power [--seeds 200] [--power-seeds 40] [--workers 2]
+    python -m benchmarks.testing_power [--seeds 200] [--power-seeds 40] [--workers 2] [--time-only]
 
 False alarms: correct (unbiased) estimators, ``--seeds`` independent calls each; the table gives how many
 calls reject at the default α = 1e-3 and, from the same calls' smallest p-values, at larger α — a check that
@@ -9,7 +9,8 @@ Power: estimators with a known bias, ``--power-seeds`` calls per bias size:
   scaled  Â ← (1 + δ)·Â            E[ĝ] = (1 + δ)·∇J, a bias of δ·∇J
   offset  Â ← Â + c·1[aₜ = 0]      an action-dependent "baseline": E[ĝ] = ∇J + c·E[Σₜ ∇π(0|sₜ)/π(0|sₜ)·1[aₜ=0]]
 MDP: ``TabularMDP.random(4, 3, horizon=5, gamma, seed=0)``, ``mdp.actor()`` (12 parameters),
-``ReinforceLoss``; also the seconds per call (median).
+``ReinforceLoss``. First, the seconds per call (median of 3, one process, one thread) for a few losses.
+The whole run takes ~15 min on 2 cores; ``--time-only`` prints the timings alone (~15 s).
 """
 from __future__ import annotations
 
@@ -20,8 +21,10 @@ import time
 from multiprocessing import Pool
 
 import torch
+import torchrl.objectives as trl
+from torchrl.objectives.value import GAE
 
-from pg_torchrl.objectives import ReinforceLoss
+from pg_torchrl.objectives import A2CLoss, PPOClipLoss, ReinforceLoss
 from pg_torchrl.testing import TabularMDP, assert_unbiased_gradient
 from pg_torchrl.value import FullReturnEstimator, RewardToGoEstimator
 
@@ -74,6 +77,38 @@ def one_call(job):
     return float(result.p_values.min()) * len(result.names), time.perf_counter() - start
 
 
+def timings() -> None:
+    torch.set_num_threads(1)
+    mdp = TabularMDP.random(4, 3, horizon=5, gamma=1.0, seed=0)
+    actor, critic = mdp.actor(), mdp.critic()
+
+    def torchrl_a2c():
+        loss = trl.A2CLoss(actor, critic)
+        loss.make_value_estimator(GAE(gamma=1.0, lmbda=1.0, value_network=critic, vectorized=True))
+        return loss
+
+    cases = {
+        "ReinforceLoss + FullReturnEstimator": lambda: ReinforceLoss(actor).make_value_estimator(
+            FullReturnEstimator(gamma=1.0)),
+        "A2CLoss + FullReturnEstimator(value_network=critic)": lambda: A2CLoss(actor, critic).make_value_estimator(
+            FullReturnEstimator(gamma=1.0, value_network=critic)),
+        "PPOClipLoss + FullReturnEstimator(value_network=critic)": lambda: PPOClipLoss(
+            actor, critic).make_value_estimator(FullReturnEstimator(gamma=1.0, value_network=critic)),
+        "torchrl A2CLoss + GAE(λ=1, vectorized=True)": torchrl_a2c,
+    }
+    print("| loss + estimator (defaults: 200 batches × 2000 episodes) | seconds per call |")
+    print("|---|---|")
+    for name, make in cases.items():
+        times = []
+        for seed in range(3):
+            loss = make()
+            start = time.perf_counter()
+            assert_unbiased_gradient(loss, mdp, actor, seed=seed)
+            times.append(time.perf_counter() - start)
+        print(f"| {name} | {statistics.median(times):.2f} |")
+    print()
+
+
 def wilson(k: int, n: int) -> str:
     """95% Wilson interval of a proportion k/n."""
     z = 1.96
@@ -88,7 +123,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=200)
     parser.add_argument("--power-seeds", type=int, default=40)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--time-only", action="store_true")
     args = parser.parse_args()
+    timings()
+    if args.time_only:
+        return
 
     correct = ["full_return", "full_return+critic", "reward_to_go+critic"]
     biased = [("scaled", d) for d in (0.005, 0.01, 0.0125, 0.015, 0.02)]
@@ -105,8 +144,8 @@ def main() -> None:
     td = mdp.sample(mdp.actor(), 100_000, seed=10**6)
     ret = (td["next", "reward"].squeeze(-1).double() * 0.9 ** torch.arange(5)).sum(-1)
     print(f"defaults: 200 batches × 2000 episodes, α = 1e-3 (Bonferroni over 12 coordinates); "
-          f"std of R(τ) at γ=0.9: {ret.std():.2f}; median seconds per call: "
-          f"{statistics.median(t for rs in by.values() for _, t in rs):.2f} ({args.workers} workers on this machine)\n")
+          f"std of R(τ) at γ=0.9: {ret.std():.2f}; median seconds per call in the pool: "
+          f"{statistics.median(t for rs in by.values() for _, t in rs):.2f} ({args.workers} workers)\n")
     print("| correct estimator | calls | " + " | ".join(f"rejected at α={a:g}" for a in ALPHAS) + " |")
     print("|---|---|" + "---|" * len(ALPHAS))
     for name in correct:
