@@ -79,3 +79,16 @@ def test_tutorial_04_ppo_mountaincar_tiny(tmp_path):
         assert f"### {setting} training reward" in out
     for algo in ("PPO", "TRPO", "A2C", "REINFORCE"):  # "| PPO | -126.4 ± 0.0 | …", once per setting
         assert len(re.findall(rf"^\| {algo} \| -?[0-9.]+ ± [0-9.]+ \|", out, re.MULTILINE)) == 2, algo
+
+
+def test_tutorial_05_testing_your_loss_tiny(tmp_path):
+    out = run_tutorial("05_testing_your_loss.py", tmp_path)
+    assert out.startswith("# Tutorial 5 — testing your own loss")
+    assert (tmp_path / "testing_your_loss.png").is_file()
+    # the MDP's exact ∇J against central differences, the contract catching the first draft, the verdicts
+    assert "| coordinate | ∇J by dynamic programming | central difference (h = 1e-3) |" in out
+    assert "- input unchanged: the loss added 'psi' to its input" in out
+    assert "- detached diagnostics: 'entropy' requires grad" in out
+    for psi, gamma, verdict in (("rₜ", "1.0", "rejected"), ("Gₜ", "1.0", "passes"), ("Gₜ", "0.9", "rejected"),
+                                ("γᵗ Gₜ", "0.9", "passes")):
+        assert f"| Ψₜ = {psi} | {gamma} | {verdict} |" in out, (psi, gamma)

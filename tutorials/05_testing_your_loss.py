@@ -16,7 +16,7 @@ Key equations (numbered as the code below refers to them):
     (5) the test: tᵢ = (mean ĝᵢ − ∇Jᵢ) / (sᵢ/√B) over B batches; reject when min p < α / P (Bonferroni)
 
 Run:  python tutorials/05_testing_your_loss.py
-Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, a few seconds) | full (default, the test's defaults, ~15 s);
+Budget:  PG_TORCHRL_TUTORIAL_BUDGET=tiny (CI, a few seconds) | full (default, the test's defaults, ~5 s);
          PG_TORCHRL_TUTORIAL_OUT=<dir> overrides where the figure goes (full default: docs/figures/).
 """
 from __future__ import annotations
@@ -31,7 +31,7 @@ from torch import Tensor
 from torchrl.objectives import LossModule
 
 from _setup import budget_and_output
-from pg_torchrl.testing import TabularMDP, assert_unbiased_gradient, check_loss_contract
+from pg_torchrl.testing import TabularMDP, assert_unbiased_gradient, check_loss_contract, t_test_p_value
 from pg_torchrl.value.functional import reward_to_go
 
 
@@ -125,8 +125,9 @@ class WeightedScoreLoss(LossModule):
     def log_prob(self, td: TensorDictBase):
         dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys))
         action = td.get(self.tensor_keys.action)
-        if action.shape != dist.batch_shape + dist.event_shape:
-            raise ValueError(f"action has shape {list(action.shape)}, needs {list(dist.batch_shape + dist.event_shape)}")
+        needed = dist.batch_shape + dist.event_shape
+        if action.shape != needed:
+            raise ValueError(f"action has shape {list(action.shape)}, needs {list(needed)}")
         return dist, dist.log_prob(action).unsqueeze(-1)  # [E, T, 1], as Ψ
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -209,18 +210,20 @@ def unbiasedness(budget: Budget) -> list[Row]:
     return rows
 
 
-def figure(rows: list[Row], path) -> None:
+def figure(rows: list[Row], batches: int, path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4))
+    lo, hi = 0.0, 50.0  # |t| at which the p-value of eq. (5) meets α/P = 1e-3/12, by bisection
+    while hi - lo > 1e-4:
+        lo, hi = (lo, (lo + hi) / 2) if t_test_p_value((lo + hi) / 2, batches - 1) < 1e-3 / 12 else ((lo + hi) / 2, hi)
+    ax.axhspan(-hi, hi, color="0.9", label=f"passes: |t| < {hi:.2f} (p > α/P)")
     for i, r in enumerate(rows):
         t = r.t_stats.clamp(-40, 40)
-        ax.scatter([i] * len(t), t, s=14, color="tab:red" if r.verdict == "rejected" else "tab:green")
-    crit = 3.9  # |t| where p = 1e-3 / 12 with B − 1 ≥ 39 dof (≈ 4.0 at 39, 3.9 at 199)
-    ax.axhspan(-crit, crit, color="0.9", label="|t| below the Bonferroni threshold")
+        ax.scatter([i] * len(t), t, s=14, zorder=3, color="tab:red" if r.verdict == "rejected" else "tab:green")
     ax.set_xticks(range(len(rows)), [f"{r.psi}\nγ={r.gamma}" for r in rows])
     ax.set_ylabel("t = (mean ĝᵢ − ∇Jᵢ) / SE  (clipped at ±40)")
     ax.set_title("assert_unbiased_gradient: one point per actor parameter (12)")
@@ -241,7 +244,7 @@ def main() -> None:
     contract(mdp)
     rows = unbiasedness(budget)
     png = out_dir / "testing_your_loss.png"
-    figure(rows, png)
+    figure(rows, budget.batches, png)
     print(f"figure: {png}")
     print(f"\ntotal time: {time.perf_counter() - start:.0f} s")
 
