@@ -113,54 +113,36 @@ def test_entropy_term_is_mean_entropy_and_off_by_default():
 
 
 # ---- the exact policy gradient of a small MDP ------------------------------------------------------
-# Two states, two actions, horizon 3, stochastic transitions: enumerate all 32 trajectories, so that
-# E[ĝ] = Σ_τ P(τ) ĝ(τ) and ∇J = ∇ Σ_τ P(τ; θ) Σ_t γᵗ r_t are exact.
+# Two states, two actions, horizon 3, stochastic transitions, start in state 0. ∇J comes from
+# pg_torchrl.testing.TabularMDP (dynamic programming, itself checked against enumeration in
+# tests/test_testing.py); E[ĝ] = Σ_τ P(τ) ĝ(τ) is enumerated exactly over all 32 trajectories.
 P_NEXT = torch.tensor([[[0.8, 0.2], [0.3, 0.7]], [[0.6, 0.4], [0.1, 0.9]]])  # P[s, a, s']
 REWARD = torch.tensor([[1.0, -0.5], [0.2, 2.0]])  # r(s, a)
 H = 3
 
 
-def tabular_actor(theta):
-    lin = nn.Linear(2, 2, bias=False)
-    lin.weight = theta
-    return ProbabilisticActor(TensorDictModule(lin, ["observation"], ["logits"]), in_keys=["logits"],
-                              distribution_class=Categorical, return_log_prob=True)
-
-
 def trajectories():
     for actions in itertools.product([0, 1], repeat=H):
         for nexts in itertools.product([0, 1], repeat=H - 1):
-            states = [0, *nexts]
-            yield states, list(actions)
+            yield [0, *nexts], list(actions)
 
 
 def exact_and_expected_gradient(estimator, gamma, critic=None):
-    torch.manual_seed(0)
-    theta = nn.Parameter(torch.randn(2, 2) * 0.5)
-    act = tabular_actor(theta)
+    from pg_torchrl.testing import TabularMDP
+
+    mdp = TabularMDP(P_NEXT, REWARD, torch.tensor([1.0, 0.0]), horizon=H, gamma=gamma)
+    act = mdp.actor(seed=0, scale=0.5)
+    (theta,) = act.parameters()
+    (grad_J,) = mdp.exact_gradient(act)
     loss = ReinforceLoss(act, critic)
-    # exact J(θ)
-    J = 0.0
-    pi = torch.softmax(theta.T, -1)  # pi[s, a] (Linear: logits = W @ onehot(s))
-    for states, actions in trajectories():
-        p = torch.tensor(1.0)
-        for t in range(H):
-            p = p * pi[states[t], actions[t]]
-            if t + 1 < H:
-                p = p * P_NEXT[states[t], actions[t], states[t + 1]]
-        ret = sum(gamma**t * REWARD[states[t], actions[t]] for t in range(H))
-        J = J + p * ret
-    (grad_J,) = torch.autograd.grad(J, theta)
-    # E[ĝ]: each trajectory's REINFORCE gradient weighted by its probability
+    pi = torch.softmax(theta.detach().T, -1)  # pi[s, a] (Linear: logits = W @ onehot(s))
     expected = torch.zeros_like(theta)
     for states, actions in trajectories():
-        with torch.no_grad():
-            pi = torch.softmax(theta.T, -1)
-            p = 1.0
-            for t in range(H):
-                p *= pi[states[t], actions[t]].item()
-                if t + 1 < H:
-                    p *= P_NEXT[states[t], actions[t], states[t + 1]].item()
+        p = 1.0  # P(τ)
+        for t in range(H):
+            p *= pi[states[t], actions[t]].item()
+            if t + 1 < H:
+                p *= P_NEXT[states[t], actions[t], states[t + 1]].item()
         obs = nn.functional.one_hot(torch.tensor(states), 2).float()
         next_obs = nn.functional.one_hot(torch.tensor(states[1:] + [0]), 2).float()
         done = torch.tensor([False] * (H - 1) + [True]).reshape(1, H, 1)
