@@ -530,7 +530,7 @@ def _check_loss_contract(loss, batch: TensorDictBase) -> list[str]:
             violations.append(f"finite scalar terms: {k} is not a 0-dim floating-point tensor "
                               f"(shape {list(getattr(v, 'shape', []))})")
         elif not torch.isfinite(v):
-            violations.append(f"finite scalar terms: {k} = {float(v)} is not finite")
+            violations.append(f"finite scalar terms: {k} = {float(v.detach())} is not finite")
     for k in out.keys(True, True):
         if not (isinstance(k, str) and k.startswith("loss_")) and out.get(k).requires_grad:
             violations.append(f"detached diagnostics: {_show(k)} requires grad (diagnostics must be detached)")
