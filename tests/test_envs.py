@@ -91,6 +91,7 @@ def test_collector_over_vector_env():
 
 
 def test_obs_norm_standardizes():
+    torch.manual_seed(0)  # the rollout's random actions come from the global generator
     norm = fit_obs_norm("MountainCar-v0", steps=100)
     env = make_env("MountainCar-v0", 4, seed=1, obs_norm=norm)
     obs = env.rollout(100, break_when_any_done=False)["observation"].reshape(-1, 2)
