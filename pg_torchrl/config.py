@@ -2,11 +2,15 @@
 
 A config file is merged onto :class:`TrainConfig` with OmegaConf (Hydra's config library), then
 ``key=value`` overrides on top, so an unknown key or a value of the wrong type fails at once naming the
-key. :func:`validate` then checks the values: choices, ranges, the env id and its action space.
+key. A ``collector.total_frames`` that is not a whole number of batches is rounded up to one, with a notice on
+stderr. :func:`validate` then checks the values: choices, ranges, finite floats, the env id and its action
+space. :func:`check_resume` refuses what a resumed run cannot change.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, make_dataclass
+import math
+import sys
+from dataclasses import dataclass, field, fields, is_dataclass, make_dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -22,7 +26,7 @@ from pg_torchrl.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
-           "config_differences"]
+           "config_differences", "check_resume"]
 
 LOGGERS = ("csv", "tensorboard", "none")
 
@@ -103,6 +107,7 @@ class LoggerConfig:
     checkpoint_interval: int = 10  # iterations between checkpoints (0: only at the end)
     log_interval: int = 1  # iterations between logger writes
     progress: bool = True  # tqdm progress bar
+    overwrite: bool = False  # train into an existing run directory (its checkpoint and logs are replaced)
 
 
 @dataclass
@@ -167,8 +172,21 @@ def _finish(cfg: DictConfig, overrides) -> TrainConfig:
             raise ConfigError(f"overrides: {str(err).splitlines()[0]}") from None
         cfg = _merge(cfg, dotlist, "override")
     out: TrainConfig = OmegaConf.to_object(cfg)
+    _round_up_budget(out)
     validate(out)
     return out
+
+
+def _round_up_budget(cfg: TrainConfig) -> None:
+    """``collector.total_frames`` up to whole batches (the collector runs whole batches), with a notice."""
+    c, num_envs = cfg.collector, cfg.env.num_envs
+    if num_envs < 1 or c.frames_per_batch < 1 or c.frames_per_batch % num_envs or c.total_frames < 1:
+        return  # a bad batch shape or budget: validate names it
+    rounded = -(-c.total_frames // c.frames_per_batch) * c.frames_per_batch
+    if rounded != c.total_frames:
+        print(f"notice: collector.total_frames={c.total_frames} rounded up to {rounded} "
+              f"(whole batches of {c.frames_per_batch})", file=sys.stderr)
+        c.total_frames = rounded
 
 
 def _require(cond: bool, key: str, value: Any, expected: str) -> None:
@@ -179,6 +197,8 @@ def _require(cond: bool, key: str, value: Any, expected: str) -> None:
 def validate(cfg: TrainConfig) -> None:
     """Check values the types cannot: choices, ranges, the env id and whether the policy can serve its
     action space."""
+    for key, value in _floats(cfg):  # every float of every section, the algorithms' included
+        _require(math.isfinite(value), key, value, "a finite number")
     _require(cfg.algorithm in ALGORITHMS, "algorithm", cfg.algorithm, f"one of {tuple(ALGORITHMS)}")
     _require(cfg.estimator.name in ESTIMATORS, "estimator.name", cfg.estimator.name, f"one of {tuple(ESTIMATORS)}")
     _require(cfg.logger.backend in LOGGERS, "logger.backend", cfg.logger.backend, f"one of {LOGGERS}")
@@ -214,6 +234,7 @@ def validate(cfg: TrainConfig) -> None:
              "a list of positive layer widths")
     _require(cfg.collector.frames_per_batch % cfg.env.num_envs == 0, "collector.frames_per_batch",
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
+    # load_config and apply_overrides round it up; a TrainConfig built in code must be whole batches
     _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
     _require(cfg.estimator.windows in WINDOWS, "estimator.windows", cfg.estimator.windows, f"one of {WINDOWS}")
@@ -222,6 +243,7 @@ def validate(cfg: TrainConfig) -> None:
         value = getattr(cfg.loss, key)
         _require(value is None or value >= 0, f"loss.{key}", value, "a value >= 0 or null")
     _check_device(cfg.device)
+    _check_run_dir(cfg.logger.run_dir)
     _require(cfg.env.shaping in ("none", *POTENTIALS), "env.shaping", cfg.env.shaping,
              f"one of {('none', *POTENTIALS)}")
     _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
@@ -239,6 +261,26 @@ def validate(cfg: TrainConfig) -> None:
     _require(not ESTIMATORS[cfg.estimator.name].needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
     _check_env(cfg.env.id)
+
+
+def _floats(obj, prefix: str = ""):
+    """``(dotted key, value)`` of every float field of a config (its dataclasses, recursively)."""
+    for f in fields(obj):
+        value, key = getattr(obj, f.name), f"{prefix}{f.name}"
+        if is_dataclass(value):
+            yield from _floats(value, f"{key}.")
+        elif isinstance(value, float):
+            yield key, value
+
+
+def _check_run_dir(run_dir: str) -> None:
+    """The runs' parent directory: it, or its nearest existing ancestor, must be a directory."""
+    for path in (Path(run_dir), *Path(run_dir).parents):
+        if path.exists():
+            if not path.is_dir():
+                what = "is" if path == Path(run_dir) else f"is under {str(path)!r}, which is"
+                raise ConfigError(f"logger.run_dir={run_dir!r} {what} a file, not a directory")
+            return
 
 
 def _check_device(device: str) -> None:
@@ -278,15 +320,19 @@ def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
     """The dotted keys whose values differ between two configs (to check that two arms of an
     experiment differ only where intended)."""
 
-    def flat(d, prefix=""):
-        for key, value in d.items():
-            if isinstance(value, dict):
-                yield from flat(value, f"{prefix}{key}.")
-            else:
-                yield f"{prefix}{key}", value
-
-    fa, fb = dict(flat(to_dict(a))), dict(flat(to_dict(b)))
+    fa, fb = _flat(to_dict(a)), _flat(to_dict(b))
     return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """A nested dict as ``{dotted key: value}``."""
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def to_dict(cfg: TrainConfig) -> dict:
@@ -297,3 +343,24 @@ def from_dict(data: dict) -> TrainConfig:
     cfg = OmegaConf.to_object(_merge(OmegaConf.structured(TrainConfig), data, "checkpoint config"))
     validate(cfg)
     return cfg
+
+
+# What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
+# were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
+RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "collector.frames_per_batch", "model.")
+
+
+def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
+    """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
+    ``env.num_envs``, ``env.normalize_obs``, ``collector.frames_per_batch`` or any ``model.*`` key, or a
+    ``collector.total_frames`` below the ``frames`` the checkpoint has already trained (equal: the run just
+    ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
+    changed = [k for k in config_differences(saved, new)
+               if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]
+    if changed:
+        old, now = _flat(to_dict(saved)), _flat(to_dict(new))
+        what = ", ".join(f"{k} ({old.get(k)!r} in the checkpoint, {now.get(k)!r} asked)" for k in changed)
+        raise ConfigError(f"resume cannot change {what}; start a new run with pg-torchrl train instead")
+    if new.collector.total_frames < frames:
+        raise ConfigError(f"collector.total_frames={new.collector.total_frames} is smaller than the checkpoint's "
+                          f"frames ({frames}): refused (a resume continues a run; it cannot shorten it)")

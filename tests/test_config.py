@@ -39,7 +39,6 @@ def test_overrides_apply():
         ("estimator.gamma=1.5", "estimator.gamma"),
         ("algorithm=dqn", "algorithm"),
         ("collector.frames_per_batch=4001", "multiple of env.num_envs"),
-        ("collector.total_frames=150000", "multiple of collector.frames_per_batch"),
         ("estimator.name=n_step", "model.critic"),
         ("optim.lr=-1.0", "optim.lr"),
         ("logger.backend=wandb2", "logger.backend"),
