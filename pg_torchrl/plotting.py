@@ -23,15 +23,21 @@ def _save(fig, path) -> None:
     atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=120))
 
 
-def plot_history(history, *, title: str, path: str | Path) -> Path:
+def plot_history(history, *, title: str, path: str | Path, episodes: int | None = None) -> Path:
     """One run: training return (mean of the episodes finished in each batch) and deterministic
-    evaluation return (mean ± std over the evaluation episodes) against env steps."""
+    evaluation return (mean ± std over the ``episodes`` evaluation episodes) against env steps.
+
+    Both often sit at the same value (CartPole's 500): the training line is drawn on top of the evaluation
+    markers and their error bars, so neither hides the other."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(history.frames, history.train_return, label="training episodes", alpha=0.7)
     if history.eval_frames:
         m, s = np.asarray(history.eval_return), np.asarray(history.eval_std)
-        ax.errorbar(history.eval_frames, m, yerr=s, fmt="o-", capsize=3, label="evaluation (deterministic)")
+        over = f"{episodes} episodes" if episodes is not None else "the evaluation episodes"
+        ax.errorbar(history.eval_frames, m, yerr=s, fmt="s--", color="C1", markersize=6, capsize=3, zorder=2,
+                    label=f"evaluation (deterministic, mean ± std over {over})")
+    ax.plot(history.frames, history.train_return, color="C0", linewidth=1.2, zorder=3,
+            label="training (mean return of the episodes finished in each batch)")
     return _finish(plt, fig, ax, "episode return (true)", title, path)
 
 
