@@ -100,6 +100,13 @@ class FinishedEpisodes:
         return batch
 
 
+def _not_storage_init(record) -> bool:
+    """A ``logging`` filter dropping TorchRL's INFO record "Initialized LazyTensorStorage with ... shape",
+    which its logger prints in colour to stdout when a new storage first receives data (torchrl 0.15,
+    ``TensorStorage._init``); its other records, warnings included, pass."""
+    return not record.getMessage().startswith("Initialized LazyTensorStorage")
+
+
 class Minibatches:
     """``epochs × num_minibatches`` minibatches of a flat batch, each epoch a pass without replacement
     through one ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)`` kept across updates (it is
@@ -114,6 +121,8 @@ class Minibatches:
         self._shape: tuple[int, int] | None = None
 
     def __call__(self, batch: TensorDictBase) -> Iterator[TensorDictBase]:
+        import logging
+
         batch = batch.reshape(-1)
         n = batch.batch_size.numel()
         if n == 0:
@@ -131,9 +140,15 @@ class Minibatches:
                 batch_size=n,
             )
             self._shape = (n, size)
+            torchrl_logger = logging.getLogger("torchrl")
+            torchrl_logger.addFilter(_not_storage_init)
+            try:  # the first extend initializes the new storage, and TorchRL logs that
+                self._rb.extend(batch)
+            finally:
+                torchrl_logger.removeFilter(_not_storage_init)
         else:
             self._rb.empty()
-        self._rb.extend(batch)
+            self._rb.extend(batch)
         for _ in range(self.epochs):
             epoch = self._rb.sample()  # the whole batch in a random order: one pass without replacement
             for i in range(num):  # slicing it is much cheaper than one buffer sample per minibatch
