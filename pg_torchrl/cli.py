@@ -4,6 +4,9 @@
     pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
     pg-torchrl evaluate runs/<run>/checkpoint.pt --episodes 10
     pg-torchrl plot runs/<run>/checkpoint.pt
+
+Exit codes: 0 done; 1 the run or the evaluation went non-finite; 2 a bad config, file or command line (one
+line on stderr); 130 interrupted (Ctrl-C, SIGTERM).
 """
 from __future__ import annotations
 
@@ -11,7 +14,12 @@ import argparse
 import json
 import sys
 
+from pg_torchrl.checkpoint import CheckpointError
 from pg_torchrl.config import ConfigError, load_config
+
+CHECKPOINT_HELP = "a run's checkpoint.pt, e.g. runs/<run>/checkpoint.pt"
+# the errors a user can fix (a config, a file, a missing extra): one line, exit code 2, no traceback
+USER_ERRORS = (CheckpointError, ConfigError, FileNotFoundError, FileExistsError, ImportError)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -29,8 +37,11 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _run(trainer) -> int:
+    from pg_torchrl import trainer as trainer_module
     from pg_torchrl.updates import NonFiniteLossError
 
+    # raised by train() after it saved the last consistent state on a first Ctrl-C / SIGTERM
+    interrupted = getattr(trainer_module, "TrainingInterrupted", ())
     cfg = trainer.cfg
     print(f"training {cfg.algorithm} ({cfg.estimator.name}) on {cfg.env.id} for {cfg.collector.total_frames} "
           f"frames; run directory: {trainer.run_dir}", flush=True)
@@ -39,24 +50,56 @@ def _run(trainer) -> int:
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"\ninterrupted at {trainer.frames} frames; checkpoint saved: {trainer.run_dir / 'checkpoint.pt'} "
-              f"(continue with: pg-torchrl resume {trainer.run_dir / 'checkpoint.pt'})", file=sys.stderr)
+    except interrupted as err:
+        print(f"\ninterrupted ({err.signal}); checkpoint saved at {err.frames} frames: {err.checkpoint} "
+              f"(continue with: pg-torchrl resume {err.checkpoint})", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # a second signal: train() saved nothing new
+        last = _last_checkpoint(trainer)
+        if last is None:
+            print(f"\ninterrupted at {trainer.frames} frames; no checkpoint was saved", file=sys.stderr)
+        else:
+            frames, path = last
+            print(f"\ninterrupted at {trainer.frames} frames; nothing new was saved: the last checkpoint is "
+                  f"{path} at {frames} frames (continue with: pg-torchrl resume {path})", file=sys.stderr)
         return 130
     print(f"final evaluation return: {summary['eval_return']:.1f} ± {summary['eval_return_std']:.1f} "
           f"over {cfg.eval.episodes} episodes after {summary['frames']} frames "
           f"({summary['fps']:.0f} frames/s)")
-    print(f"logs:           {trainer.run_dir}/logs")
+    if cfg.logger.backend == "none":
+        print("logs:           none (logger.backend=none)")
+    else:
+        print(f"logs:           {trainer.run_dir}/logs")
     print(f"checkpoint:     {summary['checkpoint']}")
     print(f"learning curve: {summary['learning_curve']}")
     return 0
 
 
+def _last_checkpoint(trainer):
+    """``(frames, path)`` of the newest checkpoint that exists, or None: the trainer's record of it, else
+    (a trainer without one) the run directory's file as it is on disk."""
+    if hasattr(trainer, "last_checkpoint"):
+        return trainer.last_checkpoint
+    from pg_torchrl.checkpoint import load_checkpoint
+
+    path = trainer.run_dir / "checkpoint.pt"
+    try:
+        return load_checkpoint(path)["frames"], path
+    except (CheckpointError, KeyError):
+        return None
+
+
 def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from pg_torchrl.trainer import evaluate, trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, [f"eval.episodes={args.episodes}"])
     returns = evaluate(trainer.actor, trainer.eval_env)
+    if not np.isfinite(returns).all():
+        print(f"error: {trainer.cfg.env.id}: non-finite evaluation returns {[float(r) for r in returns]} from "
+              f"{args.checkpoint} (checkpoint at {state['frames']} frames)", file=sys.stderr)
+        return 1
     result = {
         "env": trainer.cfg.env.id,
         "frames": state["frames"],
@@ -79,47 +122,72 @@ def _plot(args: argparse.Namespace) -> int:
     from pg_torchrl.plotting import plot_history
 
     state = load_checkpoint(args.checkpoint)
+    if "history" not in state:
+        raise CheckpointError(f"{args.checkpoint}: the checkpoint has no learning history to plot")
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name("learning_curve.png")
     cfg = state["config"]
-    plot_history(History(**state["history"]),
+    plot_history(History(**state["history"]), episodes=cfg["eval"]["episodes"],
                  title=f"{cfg['algorithm']} / {cfg['estimator']['name']} on {cfg['env']['id']}", path=out)
     print(out)
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     from pg_torchrl.algorithms import ALGORITHMS
 
-    epilog = "algorithms (the config's `algorithm`):\n" + "\n".join(
+    epilog = "algorithms (the config's algorithm: key):\n" + "\n".join(
         f"  {name:10s} {entry.summary}" for name, entry in ALGORITHMS.items())
     parser = argparse.ArgumentParser(prog="pg-torchrl", description=__doc__.split("\n")[0], epilog=epilog,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("train", help="train from a YAML config with key=value overrides")
+    commands = {}
+    p = commands["train"] = sub.add_parser("train", help="train from a YAML config with key=value overrides")
     p.add_argument("config", help="a YAML file, e.g. configs/ppo_cartpole.yaml")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. seed=3 loss.entropy_coeff=0.01")
     p.set_defaults(func=_train)
-    p = sub.add_parser("resume", help="continue an interrupted or finished run from its checkpoint")
-    p.add_argument("checkpoint")
-    p.add_argument("overrides", nargs="*", help="key=value, e.g. collector.total_frames=400000")
+    p = commands["resume"] = sub.add_parser("resume",
+                                            help="continue an interrupted or finished run from its checkpoint")
+    p.add_argument("checkpoint", help=CHECKPOINT_HELP)
+    p.add_argument("overrides", nargs="*", help="key=value, e.g. collector.total_frames=400000 (a larger budget, "
+                                                "rounded up to whole batches)")
     p.set_defaults(func=_resume)
-    p = sub.add_parser("evaluate", help="deterministic episodes of a checkpoint's policy, true return")
-    p.add_argument("checkpoint")
-    p.add_argument("--episodes", type=int, default=10)
+    p = commands["evaluate"] = sub.add_parser("evaluate",
+                                              help="deterministic episodes of a checkpoint's policy, true return")
+    p.add_argument("checkpoint", help=CHECKPOINT_HELP)
+    p.add_argument("--episodes", type=_positive_int, default=10, help="episodes to run, one per env (default: 10)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_evaluate)
-    p = sub.add_parser("plot", help="redraw a checkpoint's learning curve")
-    p.add_argument("checkpoint")
-    p.add_argument("--out", default=None)
+    p = commands["plot"] = sub.add_parser("plot", help="redraw a checkpoint's learning curve")
+    p.add_argument("checkpoint", help=CHECKPOINT_HELP)
+    p.add_argument("--out", default=None, help="the PNG to write (default: learning_curve.png beside the checkpoint)")
     p.set_defaults(func=_plot)
-    args = parser.parse_args(argv)
-    if getattr(args, "episodes", 1) < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    return parser, commands
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, commands = _parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # reported by the subcommand, with its usage (argparse would print the top-level one)
+        commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return args.func(args)
-    except (ConfigError, FileNotFoundError, ImportError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    except USER_ERRORS as err:
+        print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(line.strip() for line in str(err).strip().splitlines()) or type(err).__name__
 
 
 if __name__ == "__main__":
