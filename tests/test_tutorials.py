@@ -19,8 +19,17 @@ def run_tutorial(script: str, tmp_path: Path) -> str:
     return proc.stdout
 
 
+def assert_title_then_part_1(out: str, number: int) -> None:
+    """The report opens with its title, and its first section is Part 1 (it once began at "Part 2")."""
+    assert out.startswith(f"# Tutorial {number} — "), out[:200]
+    first_section = re.search(r"^## (.*)$", out, re.MULTILINE).group(1)
+    assert first_section.startswith("Part 1 — "), first_section
+
+
 def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
     out = run_tutorial("01_reinforce_reward_to_go.py", tmp_path)
+    assert_title_then_part_1(out, 1)
+    assert "(3) ∇θJ(θ) ≈ E_τ[ Σₜ ∇θ log πθ(aₜ|sₜ) · (Gₜ − b(sₜ)) ]" in out  # the equations the parts cite
     assert (tmp_path / "reinforce_reward_to_go.png").is_file()
     assert (tmp_path / "reinforce_reward_to_go_raw.png").is_file()
     # the hand-worked kernel check, the gradient-variance table and the learning table were printed
@@ -35,6 +44,7 @@ def test_tutorial_01_reinforce_reward_to_go_tiny(tmp_path):
 
 def test_tutorial_02_a2c_n_step_tiny(tmp_path):
     out = run_tutorial("02_a2c_n_step.py", tmp_path)
+    assert_title_then_part_1(out, 2)
     for png in ("a2c_n_step.png", "a2c_n_step_eval.png", "a2c_n_step_bias_variance.png"):
         assert (tmp_path / png).is_file(), png
     # the hand-worked kernel check, the bias/variance tables (2 critics × 4 n, + the MC reference per batch)
@@ -54,6 +64,7 @@ def test_tutorial_02_a2c_n_step_tiny(tmp_path):
 
 def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
     out = run_tutorial("03_trpo_mountaincar.py", tmp_path)
+    assert_title_then_part_1(out, 3)
     for png in ("trpo_mountaincar.png", "trpo_mountaincar_train.png"):
         assert (tmp_path / png).is_file(), png
     # the telescoping check on a terminated and a truncated episode, the trust-region table and the
@@ -70,6 +81,7 @@ def test_tutorial_03_trpo_mountaincar_tiny(tmp_path):
 
 def test_tutorial_04_ppo_mountaincar_tiny(tmp_path):
     out = run_tutorial("04_ppo_mountaincar.py", tmp_path)
+    assert_title_then_part_1(out, 4)
     for png in ("ppo_mountaincar_unshaped.png", "ppo_mountaincar_shaped.png"):
         assert (tmp_path / png).is_file(), png
     # the clip-at-work table (one row per epoch) and one comparison table per reward setting

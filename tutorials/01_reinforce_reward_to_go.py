@@ -51,7 +51,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 
-from _common import eval_curves, fit_critic, results_table, train_curves
+from _common import eval_curves, fit_critic, key_equations, results_table, train_curves
 from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, load_config
 from pg_torchrl.data import FinishedEpisodes
@@ -326,6 +326,7 @@ def run_figure1(budget: Budget, work: Path, out_dir: Path) -> list[Path]:
 def main() -> None:
     name, budget, out_dir = budget_and_output(BUDGETS, "01")
     print(f"# Tutorial 1 — REINFORCE: full return vs reward-to-go (budget={name}, figures in {out_dir})\n")
+    print(key_equations(__doc__))
     start = time.perf_counter()
     check_kernels()
     with tempfile.TemporaryDirectory(prefix="pg_torchrl_runs_") as work:

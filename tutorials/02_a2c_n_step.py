@@ -88,7 +88,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from _common import eval_curves, fit_critic, results_table, train_curves
+from _common import eval_curves, fit_critic, key_equations, results_table, train_curves
 from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, load_config
 from pg_torchrl.envs import make_env
@@ -594,6 +594,7 @@ def run_learning_curves(base_cfg: TrainConfig, budget: Budget, work: Path, out_d
 def main() -> None:
     name, budget, out_dir = budget_and_output(BUDGETS, "02")
     print(f"# Tutorial 2 — A2C: the bias–variance trade-off of n (budget={name}, figures in {out_dir})\n")
+    print(key_equations(__doc__))
     start = time.perf_counter()
     check_kernels()
     base = load_config(CONFIG, QUIET)  # read once: every run below starts from this config

@@ -67,7 +67,7 @@ from tensordict import TensorDictBase
 from torch.nn.utils import parameters_to_vector
 from torchrl.collectors import Collector
 
-from _common import eval_curves, eval_means_table, results_table, train_curves
+from _common import eval_curves, eval_means_table, key_equations, results_table, train_curves
 from _setup import QUIET, budget_and_output
 from pg_torchrl.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
 from pg_torchrl.envs import make_env
@@ -281,6 +281,7 @@ def run_comparison(bases: dict[str, TrainConfig], budget: Budget, work: Path, ou
 def main() -> None:
     name, budget, out_dir = budget_and_output(BUDGETS, "03")
     print(f"# Tutorial 3 — TRPO vs A2C vs REINFORCE on MountainCar-v0 (budget={name}, figures in {out_dir})\n")
+    print(key_equations(__doc__))
     start = time.perf_counter()
     bases = {k: load_config(path, QUIET) for k, path in CONFIGS.items()}  # read once
     check_shaping(bases["TRPO"])

@@ -5,6 +5,8 @@ A comparison's results are ``{arm: Runs}``, ``Runs`` being one ``(trainer.histor
 """
 from __future__ import annotations
 
+import itertools
+import textwrap
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -17,6 +19,15 @@ from pg_torchrl.trainer import History
 
 Runs = list[tuple[History, dict]]
 Curves = list[tuple[np.ndarray, np.ndarray]]  # one (env steps, returns) per seed, as plot_curves reads them
+
+
+def key_equations(doc: str) -> str:
+    """Part 1 of a tutorial's printed report: the "Key equations" block of its docstring (the indented
+    lines after that heading), which the later parts check and cite by number, as a markdown section."""
+    lines = doc.split("Key equations", 1)[1].splitlines()[1:]
+    block = itertools.takewhile(lambda line: not line.strip() or line.startswith(" "), lines)
+    body = textwrap.dedent("\n".join(block)).strip("\n")
+    return f"## Part 1 — the key equations\n\n```\n{body}\n```\n"
 
 
 def fit_critic(obs: torch.Tensor, target: torch.Tensor, *, env_id: str, hidden_sizes: Sequence[int],
