@@ -98,11 +98,12 @@ def _critic_lr(cfg) -> float:
 @dataclass(frozen=True)
 class Algorithm:
     """One algorithm: ``loss(actor, critic, cfg) -> LossModule`` (its value estimator is set by the
-    trainer), ``update(loss, cfg) -> Update``, ``section`` (its config dataclass, ``cfg.<name>``, or None),
+    trainer), ``update(loss, cfg, remaining) -> Update`` (``remaining``: ``i ↦`` the fraction of the budget
+    left after batch ``i``, what annealing scales by), ``section`` (its config dataclass, ``cfg.<name>``, or None),
     ``needs_critic``, and ``check(cfg, require)`` for what the schema's types cannot express."""
 
     loss: Callable[[Any, Optional[TensorDictModuleBase], Any], LossModule]
-    update: Callable[[LossModule, Any], Update]
+    update: Callable[[LossModule, Any, Callable[[int], float]], Update]
     section: Optional[type] = None
     needs_critic: bool = True
     check: Optional[Callable[[Any, Require], None]] = None
@@ -114,7 +115,12 @@ def loss_kwargs(cfg) -> dict:
     return {k: v for k, v in vars(cfg.loss).items() if v is not None}
 
 
-def _score_function_update(loss, cfg) -> ScoreFunctionUpdate:
+def remaining_budget(cfg) -> Callable[[int], float]:
+    """The fraction of ``collector.total_frames`` left after each batch (a fresh run's annealing)."""
+    return linear_schedule(cfg.collector.frames_per_batch, cfg.collector.total_frames)
+
+
+def _score_function_update(loss, cfg, remaining) -> ScoreFunctionUpdate:
     actor, critic = loss.actor_network, loss.critic_network
     return ScoreFunctionUpdate(
         loss, make_optimizer(cfg, network_groups(cfg, actor, critic)), epochs=cfg.optim.epochs,
@@ -123,33 +129,28 @@ def _score_function_update(loss, cfg) -> ScoreFunctionUpdate:
     )
 
 
-def _trpo_update(loss, cfg) -> TRPOUpdate:
+def _trpo_update(loss, cfg, remaining) -> TRPOUpdate:
     return TRPOUpdate(loss, make_optimizer(cfg, [(list(loss.critic_network.parameters()), _critic_lr(cfg))]),
                       **vars(cfg.trpo), epochs=cfg.optim.epochs, num_minibatches=cfg.optim.num_minibatches,
                       max_grad_norm=cfg.optim.max_grad_norm)
 
 
-def _ppo_family_kwargs(cfg, section) -> dict:
-    c = cfg.collector
+def _ppo_family_kwargs(cfg, section, remaining) -> dict:
     return dict(epochs=cfg.optim.epochs, num_minibatches=cfg.optim.num_minibatches,
                 max_grad_norm=cfg.optim.max_grad_norm, recompute_advantage=section.recompute_advantage,
-                lr_schedule=linear_schedule(c.frames_per_batch, c.total_frames) if section.anneal_lr else None)
+                lr_schedule=remaining if section.anneal_lr else None)
 
 
-def _ppo_update(loss, cfg) -> PPOUpdate:
+def _ppo_update(loss, cfg, remaining) -> PPOUpdate:
     p = cfg.ppo
-    c = cfg.collector
-    clip = p.clip_epsilon
-    if p.anneal_clip:
-        remaining = linear_schedule(c.frames_per_batch, c.total_frames)
-        clip = lambda i: p.clip_epsilon * remaining(i)  # noqa: E731
+    clip = (lambda i: p.clip_epsilon * remaining(i)) if p.anneal_clip else p.clip_epsilon
     return PPOUpdate(loss, make_optimizer(cfg, network_groups(cfg, loss.actor_network, loss.critic_network)),
-                     target_kl=p.target_kl, clip_epsilon=clip, **_ppo_family_kwargs(cfg, p))
+                     target_kl=p.target_kl, clip_epsilon=clip, **_ppo_family_kwargs(cfg, p, remaining))
 
 
-def _kl_penalty_update(loss, cfg) -> KLPenaltyUpdate:
+def _kl_penalty_update(loss, cfg, remaining) -> KLPenaltyUpdate:
     return KLPenaltyUpdate(loss, make_optimizer(cfg, network_groups(cfg, loss.actor_network, loss.critic_network)),
-                           target_kl=cfg.ppo_kl.target_kl, **_ppo_family_kwargs(cfg, cfg.ppo_kl))
+                           target_kl=cfg.ppo_kl.target_kl, **_ppo_family_kwargs(cfg, cfg.ppo_kl, remaining))
 
 
 def _no_shared_trunk(cfg, require: Require) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 
@@ -60,6 +60,21 @@ class FinishedEpisodes:
                 f"{int(first[env, 0])} after {int(last[env, -1])}); call FinishedEpisodes.reset() when "
                 "the env restarts"
             )
+
+    def state_dict(self) -> dict:
+        """The carried steps as plain tensors (a ``weights_only`` checkpoint holds them): resuming with the
+        envs restored exactly (:meth:`~pg_torchrl.envs.VectorGymEnv.set_run_state`) keeps the carry valid."""
+        if self._carry is None:
+            return {"carry": None}
+        return {"carry": self._carry.to_dict(), "batch_size": list(self._carry.batch_size),
+                "valid": self._carry_valid.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["carry"] is None:
+            self.reset()
+            return
+        self._carry = TensorDict(state["carry"], batch_size=state["batch_size"])
+        self._carry_valid = state["valid"]
 
     @property
     def carried_steps(self) -> int:

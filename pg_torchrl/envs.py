@@ -13,6 +13,8 @@ true return and length (``"episode_reward"``, ``"step_count"``, what TorchRL's `
 from __future__ import annotations
 
 import functools
+import io
+import pickle
 from typing import Any
 
 import gymnasium as gym
@@ -47,6 +49,27 @@ class _MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
         self.prev_done[mask] = False
         self.steps_beyond_terminated = None
         return self.state.T.astype(np.float32), {}
+
+
+class _AllowList(pickle.Unpickler):
+    """Unpickles gymnasium envs only: classes from gymnasium and numpy (and the builtins pickle uses), and
+    our CartPole vector env."""
+
+    ALLOWED = ("gymnasium.", "numpy.", "numpy", "collections", "copyreg", "builtins")
+
+    def find_class(self, module: str, name: str):
+        if module == __name__ and name == "_MaskedResetCartPoleVectorEnv":
+            return _MaskedResetCartPoleVectorEnv
+        if module == "builtins" and name not in ("getattr", "set", "frozenset", "slice", "range", "complex",
+                                                 "bytearray", "object", "dict", "list", "tuple", "float"):
+            raise pickle.UnpicklingError(f"refused builtins.{name} in a saved env state")
+        if not module.startswith(self.ALLOWED):
+            raise pickle.UnpicklingError(f"refused {module}.{name} in a saved env state (gymnasium/numpy only)")
+        return super().find_class(module, name)
+
+
+def _safe_unpickle(data: bytes):
+    return _AllowList(io.BytesIO(data)).load()
 
 
 def check_env_id(env_id: str) -> None:
@@ -125,6 +148,8 @@ class VectorGymEnv(EnvBase):
         self._seed: int | None = None
         self._return = np.zeros(n, dtype=np.float64)
         self._length = np.zeros(n, dtype=np.int64)
+        self._last_obs: np.ndarray | None = None  # what the envs show now (after any reset): resume needs it
+        self._restore: dict | None = None  # a saved run state the next full reset returns (see set_run_state)
         self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
         space = vec_env.single_action_space
         # continuous actions are clipped to the box before the env sees them (an unsquashed Normal sample may
@@ -147,7 +172,9 @@ class VectorGymEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None or self._seed is not None:
+        if mask is None and self._restore is not None:
+            obs = self._load_run_state(self._restore)
+        elif mask is None or self._seed is not None:
             obs, _ = self.vec_env.reset(seed=self._seed)
             self._seed = None
             self._return[:] = 0.0
@@ -157,6 +184,7 @@ class VectorGymEnv(EnvBase):
             obs, _ = self.vec_env.reset(options={"reset_mask": mask})
             self._return[mask] = 0.0
             self._length[mask] = 0
+        self._last_obs = obs
         zeros = np.zeros(self.batch_size[0], dtype=bool)
         return TensorDict(
             {"observation": self._obs(obs), **self._flags(zeros, zeros), **self._episode_stats()},
@@ -169,6 +197,7 @@ class VectorGymEnv(EnvBase):
         if not self._discrete:
             action = np.clip(action, *self._bounds).astype(self.vec_env.single_action_space.dtype, copy=False)
         obs, reward, terminated, truncated, _ = self.vec_env.step(action)
+        self._last_obs = obs
         self._return += reward
         self._length += 1
         return TensorDict(
@@ -209,6 +238,43 @@ class VectorGymEnv(EnvBase):
                     new = torch.zeros((), dtype=old.dtype) if new is None else new
                     root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
         return tensordict, root
+
+    def run_state(self) -> dict:
+        """What the envs' future depends on, between two steps: the gymnasium envs pickled (their physical
+        state, step counters and generators: gymnasium's classic-control envs pickle), the running episode
+        returns and lengths, and the current observation. Tensors, ints and ``bytes`` only (a
+        ``torch.load(weights_only=True)`` checkpoint can hold it)."""
+        if self._last_obs is None:
+            raise RuntimeError("run_state() before the first reset: there is no state to save yet")
+        envs = getattr(self.vec_env, "envs", None)  # SyncVectorEnv: its sub-envs (it holds a local function)
+        return {
+            "envs": pickle.dumps(self.vec_env if envs is None else envs),
+            "return": torch.from_numpy(self._return.copy()),
+            "length": torch.from_numpy(self._length.copy()),
+            "observation": torch.from_numpy(np.array(self._last_obs, copy=True)),
+            "seed": self._seed,
+        }
+
+    def set_run_state(self, state: dict) -> None:
+        """Arm a :meth:`run_state` for the next full reset, which then returns the saved observation instead
+        of resetting: a collector built afterwards continues the envs exactly where they were. The gymnasium
+        envs are unpickled with an allow-list (gymnasium and numpy classes only)."""
+        self._restore = state
+
+    def _load_run_state(self, state: dict) -> np.ndarray:
+        envs = _safe_unpickle(state["envs"])
+        if hasattr(self.vec_env, "envs"):
+            if not isinstance(envs, list) or len(envs) != len(self.vec_env.envs):
+                raise ValueError(f"the saved envs do not match this env ({len(self.vec_env.envs)} sub-envs)")
+            self.vec_env.envs = envs
+        else:
+            if type(envs) is not type(self.vec_env) or envs.num_envs != self.vec_env.num_envs:
+                raise ValueError(f"the saved envs ({type(envs).__name__}) do not match this env")
+            self.vec_env = envs
+        self._return[:] = state["return"].numpy()
+        self._length[:] = state["length"].numpy()
+        self._seed, self._restore = state["seed"], None
+        return state["observation"].numpy()
 
     def _set_seed(self, seed: int | None) -> None:
         # seeds the next full reset; gymnasium derives one seed per sub-env from it

@@ -6,7 +6,10 @@ becomes an update — comes from the registry (:mod:`pg_torchrl.algorithms`).
 """
 from __future__ import annotations
 
+import fcntl
 import math
+import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,25 +17,43 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict.nn import ProbabilisticTensorDictSequential
+from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from pg_torchrl._io import atomic_write
 from pg_torchrl.algorithms import ALGORITHMS, make_estimator
 from pg_torchrl.checkpoint import load_checkpoint, save_checkpoint
-from pg_torchrl.config import TrainConfig, to_dict
-from pg_torchrl.envs import fit_obs_norm, make_env
+from pg_torchrl.config import ConfigError, TrainConfig, to_dict
+from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_
 from pg_torchrl.shaping import PotentialShaping, make_potential
-from pg_torchrl.updates import NonFiniteLossError
+from pg_torchrl.updates import NonFiniteLossError, linear_schedule
 
-__all__ = ["Trainer", "History", "NonFiniteLossError", "evaluate", "trainer_from_checkpoint"]
+__all__ = ["Trainer", "History", "NonFiniteLossError", "TrainingInterrupted", "evaluate", "trainer_from_checkpoint"]
+
+CHECKPOINT_FORMAT = 2  # format_version of what Trainer.state_dict writes (exact resume)
+TIMING_KEYS = ("train/fps",)  # logged values that depend on the clock, not on the run
+
+
+class TrainingInterrupted(Exception):
+    """A first Ctrl-C / SIGTERM: the iteration in progress was finished and ``checkpoint`` (at ``frames``)
+    saved; ``pg-torchrl resume`` continues from it exactly."""
+
+    def __init__(self, signal: str, frames: int, checkpoint: Path):
+        super().__init__(f"{signal} at {frames} frames; checkpoint saved: {checkpoint}")
+        self.signal, self.frames, self.checkpoint = signal, frames, checkpoint
 
 
 @torch.no_grad()
-def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, max_steps: int = 100_000) -> np.ndarray:
+def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, seed: int | None = None,
+             max_steps: int = 100_000) -> np.ndarray:
     """The true return of the first episode of each of ``env``'s sub-envs under the deterministic policy
-    (mode / mean action). Returns one return per sub-env."""
+    (mode / mean action). Returns one return per sub-env. With ``seed``, the envs are reseeded first, so the
+    result is a function of the weights alone: the same parameters give the same returns however often and
+    whenever they are evaluated."""
+    if seed is not None:
+        env.set_seed(seed)
     n = env.batch_size[0]
     returns = torch.zeros(n, device=env.device)
     finished = torch.zeros(n, dtype=torch.bool, device=env.device)
@@ -81,16 +102,23 @@ class Trainer:
     ``learning_curve.png``.
     """
 
-    def __init__(self, cfg: TrainConfig, *, run_dir: str | Path | None = None):
+    def __init__(self, cfg: TrainConfig, *, run_dir: str | Path | None = None, existing_run: bool = False,
+                 lock: bool | None = None, schedule: tuple[int, float] = (0, 1.0)):
+        """``run_dir``: where the run goes (default ``<logger.run_dir>/<logger.name or a unique name>``);
+        a new run refuses a directory that already holds one unless ``logger.overwrite``. ``existing_run``:
+        the directory of a checkpoint (resume, evaluate). ``lock`` (default: unless evaluating an existing
+        run) holds a file lock on the directory, refusing a second process. ``schedule``: ``(batch, factor)``
+        the annealing continues from (a resumed run whose budget changed; see :func:`trainer_from_checkpoint`)."""
         self.cfg = cfg
         torch.set_num_threads(cfg.num_threads)
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
-        name = cfg.logger.name or (
-            f"{cfg.algorithm}_{cfg.env.id}_{cfg.estimator.name}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
-        )
-        self.run_dir = Path(run_dir) if run_dir is not None else Path(cfg.logger.run_dir) / name
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.run_dir = self._claim_run_dir(run_dir, existing_run)
+        self._lock_file = None
+        self._wants_lock = lock if lock is not None else not existing_run
+        if self._wants_lock:
+            self._lock()
+        self.eval_seed = cfg.seed + 10_000
         self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
         shaping = None
         if cfg.env.shaping != "none":  # the training reward only; evaluation reports the true return
@@ -98,9 +126,7 @@ class Trainer:
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
                             reward_shaping=shaping, backend=cfg.env.backend, device=cfg.device)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
-        self.eval_env = make_env(
-            cfg.env.id, cfg.eval.episodes, seed=cfg.seed + 10_000, obs_norm=self.eval_obs_norm, device=cfg.device
-        )
+        self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device)
         m = cfg.model
         net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,
                "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std}
@@ -117,19 +143,88 @@ class Trainer:
         algorithm = ALGORITHMS[cfg.algorithm]
         self.estimator = make_estimator(cfg.estimator, self.critic)
         self.loss = algorithm.loss(self.actor, self.critic, cfg).make_value_estimator(self.estimator)
-        self.update = algorithm.update(self.loss, cfg)
-        self.logger = self._make_logger(name)
+        c = cfg.collector
+        self.schedule = schedule
+        remaining = linear_schedule(c.frames_per_batch, c.total_frames, start=schedule[0], factor=schedule[1])
+        self.update = algorithm.update(self.loss, cfg, remaining)
+        self.logger = self._make_logger()
         self.history = History()
         self.iteration = 0
         self.frames = 0
         self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
+        self.last_checkpoint: tuple[int, Path] | None = None  # (frames, path) of the newest checkpoint on disk
+        self._env_restored = False
 
-    def _make_logger(self, name: str):
+    def _claim_run_dir(self, run_dir: str | Path | None, existing_run: bool) -> Path:
+        """The run's directory, created. A default name is made unique (``_2``, ``_3``, ... for runs started
+        in the same second); a named one that already holds a run is refused unless ``logger.overwrite``."""
+        cfg = self.cfg
+        self._replace = False
+        if existing_run:
+            path = Path(run_dir)
+            if not path.is_dir():
+                raise ConfigError(f"run directory {str(path)!r} does not exist")
+            return path
+        if run_dir is None and not cfg.logger.name:
+            base = Path(cfg.logger.run_dir) / (
+                f"{cfg.algorithm}_{cfg.env.id}_{cfg.estimator.name}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
+            base.parent.mkdir(parents=True, exist_ok=True)
+            for k in range(1, 10_000):
+                path = base if k == 1 else base.with_name(f"{base.name}_{k}")
+                try:
+                    path.mkdir()  # atomic: two processes never get the same directory
+                    return path
+                except FileExistsError:
+                    continue
+            raise ConfigError(f"no free run directory name beside {str(base)!r}")
+        path = Path(run_dir) if run_dir is not None else Path(cfg.logger.run_dir) / cfg.logger.name
+        held = [p.name for p in (path / "checkpoint.pt", path / "config.yaml", path / "logs") if p.exists()]
+        self._replace = bool(held)
+        if held and not cfg.logger.overwrite:
+            raise ConfigError(
+                f"run directory {str(path)!r} already holds a run ({', '.join(held)}): choose another logger.name, "
+                f"continue it with `pg-torchrl resume {path / 'checkpoint.pt'}`, or replace it with "
+                "logger.overwrite=true")
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def _lock(self) -> None:
+        """An exclusive lock on ``<run_dir>/.lock`` for this trainer's life (released by the OS if the process
+        dies); then what a replaced run or a killed write left behind is removed."""
+        f = open(self.run_dir / ".lock", "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            pid = f.read().strip() or "?"
+            f.close()
+            raise ConfigError(f"run directory {str(self.run_dir)!r} is in use by another process (pid {pid})") from None
+        f.seek(0), f.truncate(), f.write(str(os.getpid())), f.flush()
+        self._lock_file = f
+        for stale in self.run_dir.glob(".*.tmp*"):  # an atomic write killed before its rename
+            stale.unlink()
+        if getattr(self, "_replace", False):  # logger.overwrite=true on a directory that held a run
+            for name in ("checkpoint.pt", "config.yaml", "learning_curve.png"):
+                (self.run_dir / name).unlink(missing_ok=True)
+            shutil.rmtree(self.run_dir / "logs", ignore_errors=True)
+
+    def close(self) -> None:
+        """Release the run directory's lock."""
+        if self._lock_file is not None:
+            self._lock_file.close()
+            self._lock_file = None
+
+    def _make_logger(self):
         backend = self.cfg.logger.backend
         if backend == "csv":
             from torchrl.record.loggers import CSVLogger
 
-            return CSVLogger(exp_name="logs", log_dir=str(self.run_dir))
+            logger = CSVLogger(exp_name="logs", log_dir=str(self.run_dir))
+            for sub in ("texts", "videos"):  # made by TorchRL's CSV logger, never written by a run
+                d = self.run_dir / "logs" / sub
+                if d.is_dir() and not any(d.iterdir()):
+                    d.rmdir()
+            return logger
         if backend == "tensorboard":
             from torchrl.record.loggers import TensorboardLogger
 
@@ -148,7 +243,14 @@ class Trainer:
                 self.logger.log_scalar(key, value, step=self.frames)
 
     def state_dict(self) -> dict:
+        """Everything the rest of the run depends on, between two iterations: networks, the update rule's
+        state (optimizer, counter, carried episodes, β, ε), observation statistics, every RNG (Python, numpy,
+        torch), the envs (for the ``vector`` backend: the gymnasium envs themselves, their episode counters
+        and current observation), counters, the history and the annealing anchor. Plain tensors, numbers,
+        strings and bytes: it loads with ``torch.load(weights_only=True)``."""
+        base = getattr(self.env, "base_env", self.env)
         return {
+            "format_version": CHECKPOINT_FORMAT,
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict() if self.critic is not None else None,
             "obs_norm": self.obs_norm.state_dict() if self.obs_norm is not None else None,
@@ -158,12 +260,15 @@ class Trainer:
             "frames": self.frames,
             "seconds": self.seconds,
             "history": dict(self.history.__dict__),
-            "torch_rng": torch.get_rng_state(),
+            "rng": GlobalRNGState().state_dict(),
+            "env": base.run_state() if isinstance(base, VectorGymEnv) and self.frames else None,
+            "schedule": {"start": self.schedule[0], "factor": self.schedule[1],
+                         "total_frames": self.cfg.collector.total_frames},
         }
 
     def load_state_dict(self, state: dict, *, weights_only: bool = False) -> None:
-        """Restore the networks and observation statistics; unless ``weights_only``, also the optimizer,
-        the carried episodes, the counters, the history and the RNG, so that :meth:`train` resumes."""
+        """Restore the networks and observation statistics; unless ``weights_only``, also everything else
+        :meth:`state_dict` holds, so that :meth:`train` continues exactly where the checkpoint was taken."""
         self.actor.load_state_dict(state["actor"])
         if self.critic is not None:
             if state["critic"] is None:
@@ -180,15 +285,42 @@ class Trainer:
         self.history = History(**state["history"])
         missing = len(self.history.eval_return) - len(self.history.eval_seconds)
         self.history.eval_seconds = [math.nan] * missing + self.history.eval_seconds
-        torch.set_rng_state(state["torch_rng"])
+        GlobalRNGState().load_state_dict(state["rng"])
+        base = getattr(self.env, "base_env", self.env)
+        if state.get("env") is not None and isinstance(base, VectorGymEnv):
+            base.set_run_state(state["env"])  # the collector's first reset continues the envs
+            self._env_restored = True
+        self.last_checkpoint = (self.frames, self.run_dir / "checkpoint.pt")
 
     def checkpoint(self) -> Path:
+        """Write ``checkpoint.pt`` atomically, after flushing the logs (a kill never leaves a checkpoint
+        ahead of its logs)."""
+        experiment = getattr(self.logger, "experiment", None)
+        for f in getattr(experiment, "files", {}).values():  # TorchRL's CSV logger: one open file a scalar
+            f.flush()
+        if hasattr(experiment, "flush"):  # TensorBoard's SummaryWriter
+            experiment.flush()
         path = self.run_dir / "checkpoint.pt"
         save_checkpoint(path, self.state_dict())
+        self.last_checkpoint = (self.frames, path)
         return path
 
+    def _cut_logs(self) -> None:
+        """A resumed run's CSV logs, cut back to the checkpoint: rows past its frames were written after it
+        by the run that was killed, and will be written again (TensorBoard's event files cannot be cut)."""
+        for csv in (self.run_dir / "logs" / "scalars").rglob("*.csv"):
+            lines = csv.read_text().splitlines(keepends=True)
+            kept = [line for line in lines if line.strip() and int(float(line.split(",", 1)[0])) <= self.frames]
+            if len(kept) != len(lines):
+                csv.write_text("".join(kept))
+
     def evaluate(self) -> tuple[float, float]:
-        returns = evaluate(self.actor, self.eval_env)
+        """Evaluate the current weights (the same episodes every time: a function of the weights) and
+        record it. Non-finite returns raise :class:`NonFiniteLossError`."""
+        returns = evaluate(self.actor, self.eval_env, seed=self.eval_seed)
+        if not np.isfinite(returns).all():
+            raise NonFiniteLossError(f"evaluation returns {returns.tolist()} on {self.cfg.env.id} at {self.frames} "
+                                     "frames are not finite")
         self.history.eval_frames.append(self.frames)
         self.history.eval_return.append(float(returns.mean()))
         self.history.eval_std.append(float(returns.std()))
@@ -197,10 +329,25 @@ class Trainer:
         return float(returns.mean()), float(returns.std())
 
     def train(self) -> dict:
+        """Run to ``collector.total_frames`` (from where a loaded checkpoint left off); returns a summary.
+        The run directory stays locked while it runs."""
+        if self._wants_lock and self._lock_file is None:
+            self._lock()
+        try:
+            return self._train()
+        finally:
+            self.close()
+
+    def _train(self) -> dict:
         cfg = self.cfg
         atomic_write(self.run_dir / "config.yaml", lambda f: f.write(_yaml(to_dict(cfg)).encode()))
         remaining = cfg.collector.total_frames - self.frames  # < total when resuming
-        self.update.start()
+        if self.frames:
+            self._cut_logs()
+        if not self._env_restored:
+            self.update.start()  # the collector resets the envs: carried episodes can never finish
+        self._env_restored = False
+        rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
         collector = Collector(
             self.env,
             self.actor,
@@ -209,6 +356,7 @@ class Trainer:
             device=cfg.device,
             auto_register_policy_transforms=False,
         )
+        GlobalRNGState().load_state_dict(rng)
         # The collector steps the very module we train when it runs in this process on this device: then
         # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
         # (docs/benchmarks.md, "The fast paths").
@@ -216,21 +364,23 @@ class Trainer:
         bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
         bar.update(self.frames)
         last_return = float("nan")
-        update_seconds, start_frames, consistent = 0.0, self.frames, True
+        update_seconds, start_frames = 0.0, self.frames
         start = time.perf_counter()
         run_seconds = 0.0  # this call's share of self.seconds
         tick = start  # self.seconds counts collection and updates, not evaluations or checkpoints
+        stop = StopOnSignal()  # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop now
         try:
+            stop.__enter__()
             for batch in collector if remaining > 0 else ():  # [B, T]
                 n = batch.numel()
                 done = batch.get(("next", "done")).squeeze(-1)
                 batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
                 last_return = batch_return if done.any() else last_return
-                t_update, consistent = time.perf_counter(), False
+                t_update = time.perf_counter()
                 logs = self.update(batch)
                 if sync_weights:
                     collector.update_policy_weights_()
-                self.iteration, self.frames, consistent = self.iteration + 1, self.frames + n, True
+                self.iteration, self.frames = self.iteration + 1, self.frames + n
                 now = time.perf_counter()
                 update_seconds += now - t_update
                 run_seconds += now - tick
@@ -250,14 +400,12 @@ class Trainer:
                 if self.history.eval_return:
                     postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
                 bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
+                if stop.requested:
+                    raise TrainingInterrupted(stop.signal_name, self.frames, self.checkpoint())
                 tick = time.perf_counter()
-        except KeyboardInterrupt:
-            # Outside an update the state is that of the last finished iteration: keep it (resume with
-            # `pg-torchrl resume`). Inside one, parameters may be half-stepped: keep the last checkpoint.
-            if consistent:
-                self.checkpoint()
-            raise
-        finally:
+        finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
+            # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
+            stop.__exit__(None, None, None)
             bar.close()
             collector.shutdown()
         train_seconds = time.perf_counter() - start
@@ -306,14 +454,34 @@ def trainer_from_checkpoint(
 ) -> tuple[Trainer, dict]:
     """Rebuild a Trainer from a checkpoint: its config (with ``key=value`` overrides, e.g.
     ``eval.episodes=20`` or a larger ``collector.total_frames``), networks and observation statistics;
-    with ``resume=True`` also the optimizer, counters and history, so that ``train()`` continues the run
-    in the checkpoint's directory."""
+    with ``resume=True`` also everything else, so that ``train()`` continues the run exactly, in the
+    checkpoint's directory (its logs cut back to the checkpoint).
+
+    Budget rule on resume: a smaller ``collector.total_frames`` than the checkpoint's frames is refused; a
+    larger one continues the annealing from where it was: the factor the checkpoint's schedule had reached
+    decays linearly from there to 0 at the new end (no jump)."""
+    from pg_torchrl import config as config_module
     from pg_torchrl.config import apply_overrides, from_dict
 
     state = load_checkpoint(path)
-    cfg = apply_overrides(from_dict(state["config"]), overrides)
-    if not resume:
+    saved = from_dict(state["config"])
+    cfg = apply_overrides(saved, overrides)
+    schedule = (0, 1.0)
+    if resume:
+        check_resume = getattr(config_module, "check_resume", None)
+        if check_resume is not None:
+            check_resume(saved, cfg, state["frames"])
+        elif cfg.collector.total_frames < state["frames"]:
+            raise ConfigError(f"collector.total_frames={cfg.collector.total_frames} is smaller than the "
+                              f"checkpoint's {state['frames']} frames")
+        anchor = state["schedule"]
+        schedule = (anchor["start"], anchor["factor"])
+        if cfg.collector.total_frames != anchor["total_frames"] and state["iteration"]:
+            fpb = cfg.collector.frames_per_batch
+            before = linear_schedule(fpb, anchor["total_frames"], start=anchor["start"], factor=anchor["factor"])
+            schedule = (state["iteration"], before(state["iteration"] - 1))
+    else:
         cfg.logger.backend = "none"
-    trainer = Trainer(cfg, run_dir=Path(path).parent)
+    trainer = Trainer(cfg, run_dir=Path(path).parent, existing_run=True, lock=resume, schedule=schedule)
     trainer.load_state_dict(state, weights_only=not resume)
     return trainer, state

@@ -183,14 +183,14 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     from torchrl.collectors import Collector
 
     from pg_torchrl.config import load_config
-    from pg_torchrl.algorithms import ALGORITHMS
+    from pg_torchrl.algorithms import ALGORITHMS, remaining_budget
 
     cfg = load_config(None, ["estimator.gamma=1.0", "loss.normalize_advantage=false"])
     env = CountdownEnv.make()
     act = ProbabilisticActor(TensorDictModule(nn.Linear(2, 2), ["observation"], ["logits"]), in_keys=["logits"],
                              distribution_class=Categorical, return_log_prob=True)
     loss = ReinforceLoss(act).make_value_estimator(RewardToGoEstimator(gamma=1.0))
-    updater = ALGORITHMS["reinforce"].update(loss, cfg)
+    updater = ALGORITHMS["reinforce"].update(loss, cfg, remaining_budget(cfg))
     trained = []
     original = ReinforceLoss.forward
 

@@ -20,7 +20,7 @@ from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic, orthogonal_init_
 from pg_torchrl.objectives import PPOClipLoss, ReinforceLoss
 from pg_torchrl.optim import flat_grad
-from pg_torchrl.algorithms import ALGORITHMS, make_estimator
+from pg_torchrl.algorithms import ALGORITHMS, make_estimator, remaining_budget
 from pg_torchrl.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
@@ -190,7 +190,7 @@ def updater_and_batch(cfg):
                           auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
-    return ALGORITHMS["ppo"].update(loss, cfg), actor, batch
+    return ALGORITHMS["ppo"].update(loss, cfg, remaining_budget(cfg)), actor, batch
 
 
 def test_kl_early_stopping_stops_before_the_step(tmp_path):

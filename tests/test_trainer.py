@@ -138,7 +138,7 @@ def test_resume_of_a_checkpoint_without_training_time(tmp_path):
     state = trainer.state_dict()
     del state["seconds"]
     state["history"]["eval_seconds"] = []  # as written before training time was kept
-    resumed = Trainer(tiny(tmp_path))
+    resumed = Trainer(tiny(tmp_path, "logger.name=another"))
     resumed.load_state_dict(state)
     h = resumed.history
     assert len(h.eval_seconds) == len(h.eval_return) and all(math.isnan(t) for t in h.eval_seconds)
@@ -171,10 +171,14 @@ def test_reinforce_learns_cartpole(tmp_path):
 
 
 def test_interrupt_saves_a_resumable_checkpoint(tmp_path, monkeypatch, capsys):
-    """Ctrl-C while collecting: the state of the last finished iteration is saved and resumes."""
-    trainer = Trainer(tiny(tmp_path, "logger.checkpoint_interval=0", "eval.interval=0"))
-    # interrupt while the collector gathers the third batch (outside an update)
+    """Ctrl-C while collecting: the iteration is finished, its state saved, and the run resumes."""
+    trainer = Trainer(tiny(tmp_path, "logger.checkpoint_interval=0", "eval.interval=0", "collector.total_frames=3200"))
+    # Ctrl-C while the collector gathers the third batch (outside an update)
+    import os
+    import signal
+
     from pg_torchrl import envs
+    from pg_torchrl.trainer import TrainingInterrupted
 
     steps = {"n": 0}
     original_step = envs.VectorGymEnv._step
@@ -182,24 +186,25 @@ def test_interrupt_saves_a_resumable_checkpoint(tmp_path, monkeypatch, capsys):
     def step(self, td):
         steps["n"] += 1
         if steps["n"] == 2 * 100 + 50:  # 800 frames / 8 envs = 100 steps per batch
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGINT)
         return original_step(self, td)
 
     monkeypatch.setattr(envs.VectorGymEnv, "_step", step)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(TrainingInterrupted, match="SIGINT at 2400 frames") as info:
         trainer.train()
     monkeypatch.undo()
     ckpt = tmp_path / "run" / "checkpoint.pt"
+    assert info.value.checkpoint == ckpt and trainer.last_checkpoint == (2400, ckpt)
     state = load_checkpoint(ckpt)
-    assert (state["iteration"], state["frames"]) == (2, 1600)
+    assert (state["iteration"], state["frames"]) == (3, 2400)
     for k, v in trainer.actor.state_dict().items():
         assert torch.equal(state["actor"][k], v)
     # resume to the original budget, then extend it
     assert cli.main(["resume", str(ckpt), "logger.progress=false"]) == 0
-    assert "resuming from iteration 2" in capsys.readouterr().out
+    assert "resuming from iteration 3" in capsys.readouterr().out
     state = load_checkpoint(ckpt)
-    assert (state["iteration"], state["frames"]) == (3, 2400)
-    assert state["history"]["frames"] == [800, 1600, 2400]
+    assert (state["iteration"], state["frames"]) == (4, 3200)
+    assert state["history"]["frames"] == [800, 1600, 2400, 3200]
     assert cli.main(["resume", str(ckpt), "collector.total_frames=4000", "logger.progress=false"]) == 0
     assert load_checkpoint(ckpt)["frames"] == 4000
 
@@ -247,9 +252,10 @@ def test_gradient_step_refuses_a_non_finite_gradient():
     assert torch.equal(p.data, torch.tensor([0.0, 1.0]))
 
 
-def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
-    """Critic-free REINFORCE: a restarted env cannot continue a carried episode, so a resumed run starts
-    with an empty carry; and a batch that does not continue the carry is refused, naming the env."""
+def test_resume_keeps_carried_pieces_with_the_envs_and_refuses_a_splice(tmp_path):
+    """Critic-free REINFORCE: the checkpoint holds the carried steps and the envs they come from, so a
+    resumed run continues the carried episodes (the continuity check passes); a backend whose envs restart
+    drops them; and a batch that does not continue the carry is refused, naming the env."""
     from pg_torchrl.data import FinishedEpisodes
 
     trainer = Trainer(tiny(tmp_path, "collector.frames_per_batch=128", "collector.total_frames=256",
@@ -258,10 +264,15 @@ def test_resume_drops_carried_pieces_and_refuses_a_splice(tmp_path):
     assert trainer.update.episodes.carried_steps > 0  # 64-step rows cut CartPole episodes
     resumed, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt", ["collector.total_frames=384"],
                                          resume=True)
-    resumed.update.episodes._carry = trainer.update.episodes._carry  # as if the carry had been restored
-    resumed.update.episodes._carry_valid = trainer.update.episodes._carry_valid
-    resumed.train()  # start() must drop it before the restarted env's first batch
+    assert resumed.update.episodes.carried_steps == trainer.update.episodes.carried_steps
+    resumed.train()  # the restored envs continue the carried episodes: no splice error
     assert resumed.frames == 384
+    serial = Trainer(tiny(tmp_path, "collector.frames_per_batch=128", "collector.total_frames=384", "env.num_envs=2",
+                          "env.backend=serial", "logger.name=serial"))
+    serial.load_state_dict(load_checkpoint(tmp_path / "run" / "checkpoint.pt"))
+    assert serial.update.episodes.carried_steps > 0
+    serial.train()  # start() drops the carry before the restarted envs' first batch
+    assert serial.frames == 384 and serial.update.episodes.carried_steps < 64 * 2
     fe = FinishedEpisodes()
     from pg_torchrl.envs import make_env
 

@@ -9,7 +9,7 @@ __all__ = ["NonFiniteLossError", "gradient_step", "Update"]
 
 
 class NonFiniteLossError(RuntimeError):
-    """A loss term or gradient became NaN or infinite; raised before the optimizer step."""
+    """A loss term, gradient, parameter or evaluation return became NaN or infinite."""
 
 
 def gradient_step(
@@ -61,8 +61,27 @@ class Update:
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float]:
         logs = self.step(batch, self.updates)
+        self._check_parameters(self.updates)
         self.updates += 1
         return logs
+
+    def _check_parameters(self, index: int) -> None:
+        """Every parameter of the loss finite after the update (one fused max-norm per batch, which overflows
+        only on a non-finite entry): a step that went
+        non-finite mid-batch is caught by the next step's loss check, the last one here — before anything
+        can be checkpointed."""
+        params = list(self.loss.parameters())
+        with torch.no_grad():
+            finite = not params or bool(torch.isfinite(torch.stack(torch._foreach_norm(params, float("inf")))).all())
+        if not finite:
+            named = [(f"{net}.{name}", p) for net in ("actor_network", "critic_network")
+                     if getattr(self.loss, net, None) is not None
+                     for name, p in getattr(self.loss, net).named_parameters()]
+            bad = list(dict.fromkeys(name for name, p in named if not torch.isfinite(p).all()))
+            bad = bad[:3] + [f"{len(bad) - 3} more"] * (len(bad) > 3)
+            raise NonFiniteLossError(
+                f"parameters {bad} became non-finite in the update of iteration {index + 1} (a step too large: "
+                "learning rate, max_kl?); stopped, nothing of this iteration was saved")
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         """The update of the ``index``-th batch (0-based)."""

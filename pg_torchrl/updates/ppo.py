@@ -17,10 +17,17 @@ __all__ = ["PPOUpdate", "KLPenaltyUpdate", "linear_schedule"]
 Schedule = Callable[[int], float]
 
 
-def linear_schedule(frames_per_batch: int, total_frames: int) -> Schedule:
+def linear_schedule(frames_per_batch: int, total_frames: int, *, start: int = 0, factor: float = 1.0) -> Schedule:
     """``i ↦ max(0, 1 − (i + 1)·frames_per_batch / total_frames)``: the remaining fraction of the budget
-    after the ``i``-th batch (0-based) — SB3's linear schedule, as a factor."""
-    return lambda i: max(0.0, 1.0 - (i + 1) * frames_per_batch / total_frames)
+    after the ``i``-th batch (0-based) — SB3's linear schedule, as a factor.
+
+    Continued from batch ``start`` at ``factor`` (a resumed run whose budget grew): ``i ↦ factor · max(0,
+    1 − (i + 1 − start)·frames_per_batch / (total_frames − start·frames_per_batch))`` — no jump at the resume,
+    zero at the new end."""
+    left = total_frames - start * frames_per_batch
+    if left <= 0:
+        raise ValueError(f"total_frames={total_frames} leaves no batch after batch {start}")
+    return lambda i: factor * max(0.0, 1.0 - (i + 1 - start) * frames_per_batch / left)
 
 
 class PPOUpdate(Update):

@@ -71,3 +71,14 @@ class ScoreFunctionUpdate(Update):
         # a new collector resets the envs: carried pieces of episodes can never finish
         if self.episodes is not None:
             self.episodes.reset()
+
+    def state_dict(self) -> dict:
+        state = super().state_dict()
+        if self.episodes is not None:
+            state["episodes"] = self.episodes.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if self.episodes is not None and "episodes" in state:
+            self.episodes.load_state_dict(state["episodes"])
