@@ -99,15 +99,15 @@ def test_every_budget_is_whole_batches_on_both_sides():
 
 def test_a_failing_run_is_reported_and_the_suite_goes_on(tmp_path):
     out = tmp_path / "results.json"
-    # 1000 frames is not a whole 4000-frame REINFORCE batch: that run fails, the A2C run (40-frame batches) not
-    args = ["--suite", "quick", "--cells", "reinforce/CartPole-v1", "a2c/CartPole-v1", "--frames", "1000",
+    # seed -1 is refused by the config: that run fails first, the seed-0 run after it still runs and is saved
+    args = ["--suite", "quick", "--cells", "a2c/CartPole-v1", "--seeds", "-1", "0", "--frames", "400",
             "--peers", "torchrl_native", "--json", str(out), "--plots", str(tmp_path / "plots")]
     proc = subprocess.run([sys.executable, "-m", "benchmarks.run", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 1
-    assert "1 run(s) failed" in proc.stderr and "reinforce/CartPole-v1 pg_torchrl seed 0 failed" in proc.stderr
-    saved = [(r["cell"], r["implementation"]) for r in json.loads(out.read_text())]
-    assert saved == [("a2c/CartPole-v1", "pg_torchrl")]
+    assert "1 run(s) failed" in proc.stderr and "a2c/CartPole-v1 pg_torchrl seed -1 failed" in proc.stderr
+    saved = [(r["cell"], r["implementation"], r["seed"]) for r in json.loads(out.read_text())]
+    assert saved == [("a2c/CartPole-v1", "pg_torchrl", 0)]
 
 
 def test_update_doc_replaces_only_the_suites_block(tmp_path):
