@@ -222,3 +222,31 @@ def resumed_batch(trainer):
     batch = next(iter(collector))
     collector.shutdown()
     return batch
+
+
+@pytest.mark.parametrize("config,frames,stop_after", [
+    ("trpo_mountaincar.yaml", 6144, 1),  # potential-based shaping and observation normalization
+    ("ppo_pendulum.yaml", 12288, 1),  # continuous actions, GAE, minibatches through the ReplayBuffer
+    ("a2c_mountaincar_continuous.yaml", 2000, 2),  # RMSprop, clipped box actions
+    ("reinforce_mountaincar_continuous.yaml", 6144, 1),  # carried unfinished episodes
+    ("ppo_kl_cartpole.yaml", 1536, 2),  # adaptive β
+])
+def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, tmp_path):
+    common = [f"collector.total_frames={frames}", *QUIET, f"logger.run_dir={tmp_path}"]
+    whole = Trainer(load_config(CONFIGS / config, [*common, "logger.name=whole"]))
+    whole.train()
+    cut = Trainer(load_config(CONFIGS / config, [*common, "logger.name=cut"]))
+    original = cut.update.step
+
+    def stop(batch, index):
+        if index == stop_after:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(batch, index)
+
+    cut.update.step = stop
+    with pytest.raises(TrainingInterrupted):
+        cut.train()
+    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+    resumed.train()
+    same_run(whole.state_dict(), resumed.state_dict())
+    same_logs(tmp_path / "whole", tmp_path / "cut")
