@@ -23,8 +23,8 @@ from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 from pg_torchrl._io import atomic_write
 from pg_torchrl.algorithms import ALGORITHMS, make_estimator
-from pg_torchrl.checkpoint import load_checkpoint, save_checkpoint
-from pg_torchrl.config import ConfigError, TrainConfig, to_dict
+from pg_torchrl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
+from pg_torchrl.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_
 from pg_torchrl.shaping import PotentialShaping, make_potential
@@ -32,8 +32,6 @@ from pg_torchrl.updates import NonFiniteLossError, linear_schedule
 
 __all__ = ["Trainer", "History", "NonFiniteLossError", "TrainingInterrupted", "evaluate", "trainer_from_checkpoint"]
 
-CHECKPOINT_FORMAT = 2  # format_version of what Trainer.state_dict writes (exact resume)
-TIMING_KEYS = ("train/fps",)  # logged values that depend on the clock, not on the run
 
 
 class TrainingInterrupted(Exception):
@@ -460,7 +458,6 @@ def trainer_from_checkpoint(
     Budget rule on resume: a smaller ``collector.total_frames`` than the checkpoint's frames is refused; a
     larger one continues the annealing from where it was: the factor the checkpoint's schedule had reached
     decays linearly from there to 0 at the new end (no jump)."""
-    from pg_torchrl import config as config_module
     from pg_torchrl.config import apply_overrides, from_dict
 
     state = load_checkpoint(path)
@@ -468,12 +465,7 @@ def trainer_from_checkpoint(
     cfg = apply_overrides(saved, overrides)
     schedule = (0, 1.0)
     if resume:
-        check_resume = getattr(config_module, "check_resume", None)
-        if check_resume is not None:
-            check_resume(saved, cfg, state["frames"])
-        elif cfg.collector.total_frames < state["frames"]:
-            raise ConfigError(f"collector.total_frames={cfg.collector.total_frames} is smaller than the "
-                              f"checkpoint's {state['frames']} frames")
+        check_resume(saved, cfg, state["frames"])
         anchor = state["schedule"]
         schedule = (anchor["start"], anchor["factor"])
         if cfg.collector.total_frames != anchor["total_frames"] and state["iteration"]:
