@@ -17,6 +17,9 @@ Parts (1 torch thread, CartPole-v1):
                iterations, δ 0.01, damping 0.1, backtracking 0.8 × 10, 10 critic epochs of 128) against
                sb3-contrib's ``TRPO.train`` on its own 2048-step rollout, both restored to the same
                parameters before every timed update (needs the ``bench`` extra)
+  shape-checks what the losses' shape checks cost: a PPO minibatch step (256, configs/ppo_cartpole.yaml's
+               loss) and an A2C update (40 transitions, configs/a2c_cartpole.yaml) with the losses as they
+               are against the same losses with every check skipped
   trpo-fps     TRPO training frames/s on CartPole-v1 with configs/trpo_cartpole.yaml's settings on both
                sides (8 envs × 256 steps per update; the harness's TRPO cell runs each side's own tuned
                settings instead), 51,200 frames, rounds interleaved
@@ -42,13 +45,14 @@ QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_inte
 
 
 def _interleaved(fns: dict, rounds: int, calls: int, per_call: int = 1) -> dict:
-    """Median ms per unit of work of each zero-argument function, rounds alternating between them."""
+    """Median ms per unit of work of each zero-argument function, rounds alternating between them (and which
+    goes first)."""
     for fn in fns.values():
         for _ in range(3):  # warm-up
             fn()
     times = {name: [] for name in fns}
-    for _ in range(rounds):
-        for name, fn in fns.items():
+    for r in range(rounds):
+        for name, fn in list(fns.items())[:: 1 if r % 2 == 0 else -1]:  # alternate who goes first
             start = time.perf_counter()
             for _ in range(calls):
                 fn()
@@ -271,8 +275,86 @@ def part_trpo_fps(rounds: int, frames: int = 51_200) -> None:
     print(f"| sb3-contrib 2.9 | {', '.join(f'{x:.0f}' for x in theirs)} | {s:.0f} | 1.00× |\n")
 
 
+def _unchecked(loss):
+    """A context in which ``loss`` runs without its shape checks (the kernels' and the base class's): the
+    same arithmetic, nothing compared."""
+    import contextlib
+
+    from pg_torchrl.objectives import functional
+    from pg_torchrl.objectives.functional import standardize
+
+    def batch_and_advantage(td):
+        adv = td.get(loss.tensor_keys.advantage).detach()
+        return td, standardize(adv) if loss.normalize_advantage else adv
+
+    def log_prob(td, dist):
+        return dist.log_prob(td.get(loss.tensor_keys.action)).reshape(*td.batch_size, -1).sum(-1, keepdim=True)
+
+    def old_log_prob(td, dist):
+        return td.get(loss.tensor_keys.sample_log_prob).reshape(*td.batch_size, -1).sum(-1, keepdim=True)
+
+    def critic_value(td):
+        value = loss.critic_network(td.select(*loss.critic_network.in_keys)).get(loss.tensor_keys.value)
+        return value, td.get(loss.tensor_keys.value_target).detach()
+
+    @contextlib.contextmanager
+    def context():
+        check = functional._check_same_shape
+        functional._check_same_shape = lambda **_: None
+        loss._batch_and_advantage, loss._log_prob = batch_and_advantage, log_prob
+        loss._old_log_prob, loss._critic_value = old_log_prob, critic_value
+        try:
+            yield
+        finally:
+            functional._check_same_shape = check
+            for name in ("_batch_and_advantage", "_log_prob", "_old_log_prob", "_critic_value"):
+                delattr(loss, name)
+
+    return context
+
+
+def part_shape_checks(rounds: int) -> None:
+    from torchrl.collectors import Collector
+
+    rows = []
+    for name, config, minibatch in (("PPO minibatch step (256)", "ppo_cartpole.yaml", None),
+                                    ("A2C update (40 transitions)", "a2c_cartpole.yaml", None)):
+        trainer = Trainer(load_config(CONFIGS / config, QUIET), run_dir=tempfile.mkdtemp())
+        fpb = trainer.cfg.collector.frames_per_batch
+        collector = Collector(trainer.env, trainer.actor, frames_per_batch=fpb, total_frames=fpb,
+                              auto_register_policy_transforms=False)
+        batch = next(iter(collector))
+        collector.shutdown()
+        trainer.estimator(batch)
+        flat = batch.reshape(-1).select(*trainer.loss.in_keys)
+        update, loss = trainer.update, trainer.loss
+        for group in update.optimizer.param_groups:
+            group["lr"] = 1e-7  # keep the parameters (nearly) where they are over thousands of steps
+        unchecked = _unchecked(loss)
+
+        def step():
+            from pg_torchrl.updates import gradient_step
+
+            gradient_step(loss.terms(flat, diagnostics=False), update.optimizer, update.params,
+                          trainer.cfg.optim.max_grad_norm, 1)
+
+        def step_unchecked():
+            with unchecked():
+                step()
+
+        rows.append((name, _interleaved({"checked": step, "unchecked": step_unchecked}, rounds, calls=500)))
+        trainer.close()
+    print(f"## shape-checks: ms per step, median of {rounds} interleaved rounds\n")
+    print("| what | with the checks | checks skipped | cost of the checks |")
+    print("|---|---:|---:|---:|")
+    for name, m in rows:
+        print(f"| {name} | {m['checked']:.3f} | {m['unchecked']:.3f} | "
+              f"{100 * (m['checked'] / m['unchecked'] - 1):+.1f}% |")
+    print()
+
+
 PARTS = {"overhead": part_overhead, "plain-loop": part_plain_loop, "backends": part_backends,
-         "trpo-update": part_trpo_update, "trpo-fps": part_trpo_fps}
+         "shape-checks": part_shape_checks, "trpo-update": part_trpo_update, "trpo-fps": part_trpo_fps}
 
 
 def main(argv=None):
