@@ -57,6 +57,7 @@ class Update:
         self.loss, self.optimizer = loss, optimizer
         self.estimator = estimator if estimator is not None else loss.value_estimator
         self.params = [p for group in optimizer.param_groups for p in group["params"]]  # clipped together
+        self._loss_params = list(loss.parameters())  # checked finite after each update
         self.updates = 0
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float]:
@@ -70,7 +71,7 @@ class Update:
         only on a non-finite entry): a step that went
         non-finite mid-batch is caught by the next step's loss check, the last one here — before anything
         can be checkpointed."""
-        params = list(self.loss.parameters())
+        params = self._loss_params
         with torch.no_grad():
             finite = not params or bool(torch.isfinite(torch.stack(torch._foreach_norm(params, float("inf")))).all())
         if not finite:
