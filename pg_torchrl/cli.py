@@ -95,7 +95,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from pg_torchrl.trainer import evaluate, trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, [f"eval.episodes={args.episodes}"])
-    returns = evaluate(trainer.actor, trainer.eval_env)
+    # the evaluation seeds of training: the same weights and episodes give the numbers the run logged
+    returns = evaluate(trainer.actor, trainer.eval_env, seed=trainer.eval_seed)
     if not np.isfinite(returns).all():
         print(f"error: {trainer.cfg.env.id}: non-finite evaluation returns {[float(r) for r in returns]} from "
               f"{args.checkpoint} (checkpoint at {state['frames']} frames)", file=sys.stderr)

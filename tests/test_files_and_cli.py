@@ -229,14 +229,23 @@ def test_logger_none_prints_no_logs_path(train_stdout):
     assert logs.split() == ["logs:", "none", "(logger.backend=none)"]
 
 
+def test_evaluate_reproduces_the_runs_own_evaluation(checkpoint, capsys):
+    """`pg-torchrl evaluate` runs the episodes training evaluated (same seeds): the same numbers."""
+    history = load_checkpoint(checkpoint)["history"]
+    for _ in range(2):
+        assert cli.main(["evaluate", str(checkpoint), "--episodes", "2", "--json"]) == 0
+        result = json.loads(capsys.readouterr().out)
+        assert (result["return_mean"], result["return_std"]) == (history["eval_return"][-1], history["eval_std"][-1])
+
+
 def test_non_finite_evaluation_returns_exit_1(checkpoint, monkeypatch, capsys):
     import pg_torchrl.trainer
 
-    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env: np.array([float("nan"), 10.0]))
+    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env, **kw: np.array([float("nan"), 10.0]))
     assert cli.main(["evaluate", str(checkpoint), "--episodes", "2", "--json"]) == 1
     out, err = capsys.readouterr()
     assert out == "" and err.startswith("error: CartPole-v1: non-finite evaluation returns [nan, 10.0]")
-    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env: np.array([float("inf"), 10.0]))
+    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env, **kw: np.array([float("inf"), 10.0]))
     assert cli.main(["evaluate", str(checkpoint), "--episodes", "2"]) == 1
     assert "[inf, 10.0]" in capsys.readouterr().err
     monkeypatch.undo()
