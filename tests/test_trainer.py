@@ -37,6 +37,7 @@ def test_cli_train_then_evaluate(tmp_path, capsys):
     assert (run / "learning_curve.png").stat().st_size > 1000
     assert (run / "checkpoint.pt").is_file() and (run / "config.yaml").is_file()
     assert any((run / "logs").rglob("*.csv"))
+    assert sorted(p.name for p in (run / "logs").iterdir()) == ["scalars"]  # no empty texts/ and videos/
     state = load_checkpoint(run / "checkpoint.pt")
     assert state["config"]["seed"] == 3 and state["config"]["loss"]["entropy_coeff"] == 0.01
     assert state["frames"] == 1600
