@@ -36,7 +36,8 @@ except ImportError:  # revisions before the trainer/pipeline split
 cfg = load_config(sys.argv[1], ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0",
                                 "eval.interval=0", "eval.episodes=2", f"collector.total_frames={sys.argv[2]}"])
 summary = Trainer(cfg, run_dir=tempfile.mkdtemp()).train()
-print("RESULT " + json.dumps({"fps": summary["fps"], "frames": summary["frames"], "code": __import__("pg_torchrl").__file__}))
+code = __import__("pg_torchrl").__file__
+print("RESULT " + json.dumps({"fps": summary["fps"], "frames": summary["frames"], "code": code}))
 """
 
 

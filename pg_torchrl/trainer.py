@@ -366,46 +366,45 @@ class Trainer:
         start = time.perf_counter()
         run_seconds = 0.0  # this call's share of self.seconds
         tick = start  # self.seconds counts collection and updates, not evaluations or checkpoints
-        stop = StopOnSignal()  # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop now
-        try:
-            stop.__enter__()
-            for batch in collector if remaining > 0 else ():  # [B, T]
-                n = batch.numel()
-                done = batch.get(("next", "done")).squeeze(-1)
-                batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
-                last_return = batch_return if done.any() else last_return
-                t_update = time.perf_counter()
-                logs = self.update(batch)
-                if sync_weights:
-                    collector.update_policy_weights_()
-                self.iteration, self.frames = self.iteration + 1, self.frames + n
-                now = time.perf_counter()
-                update_seconds += now - t_update
-                run_seconds += now - tick
-                self.seconds += now - tick
-                fps = (self.frames - start_frames) / run_seconds
-                self.history.frames.append(self.frames)
-                self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
-                logs.update({"train/episode_return": batch_return, "train/fps": fps})
-                if self.iteration % cfg.logger.log_interval == 0:
-                    self._log({k: v for k, v in logs.items() if math.isfinite(v)})
-                if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
-                    self.evaluate()
-                if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
-                    self.checkpoint()
-                bar.update(n)
-                postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
-                if self.history.eval_return:
-                    postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
-                bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
-                if stop.requested:
-                    raise TrainingInterrupted(stop.signal_name, self.frames, self.checkpoint())
-                tick = time.perf_counter()
-        finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
-            # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
-            stop.__exit__(None, None, None)
-            bar.close()
-            collector.shutdown()
+        # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
+        with StopOnSignal() as stop:
+            try:
+                for batch in collector if remaining > 0 else ():  # [B, T]
+                    n = batch.numel()
+                    done = batch.get(("next", "done")).squeeze(-1)
+                    batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
+                    last_return = batch_return if done.any() else last_return
+                    t_update = time.perf_counter()
+                    logs = self.update(batch)
+                    if sync_weights:
+                        collector.update_policy_weights_()
+                    self.iteration, self.frames = self.iteration + 1, self.frames + n
+                    now = time.perf_counter()
+                    update_seconds += now - t_update
+                    run_seconds += now - tick
+                    self.seconds += now - tick
+                    fps = (self.frames - start_frames) / run_seconds
+                    self.history.frames.append(self.frames)
+                    self.history.train_return.append(batch_return)  # NaN: no episode finished in this batch
+                    logs.update({"train/episode_return": batch_return, "train/fps": fps})
+                    if self.iteration % cfg.logger.log_interval == 0:
+                        self._log({k: v for k, v in logs.items() if math.isfinite(v)})
+                    if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
+                        self.evaluate()
+                    if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
+                        self.checkpoint()
+                    bar.update(n)
+                    postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
+                    if self.history.eval_return:
+                        postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
+                    bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
+                    if stop.requested:
+                        raise TrainingInterrupted(stop.signal_name, self.frames, self.checkpoint())
+                    tick = time.perf_counter()
+            finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
+                # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
+                bar.close()
+                collector.shutdown()
         train_seconds = time.perf_counter() - start
         if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
             eval_mean, eval_std = self.history.eval_return[-1], self.history.eval_std[-1]
