@@ -43,6 +43,8 @@ class EnvConfig:
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
     shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
     shaping_scale: float = 1.0  # Φ = shaping_scale · potential; γ is the estimator's
+    normalize_reward: bool = False  # training rewards ÷ running std of the discounted return (SB3's VecNormalize)
+    reward_clip: float = 10.0  # the normalized reward is clipped to ±reward_clip
 
 
 @dataclass
@@ -249,6 +251,7 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
              "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
+    _require(cfg.env.reward_clip > 0, "env.reward_clip", cfg.env.reward_clip, "a value > 0")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
@@ -347,7 +350,8 @@ def from_dict(data: dict) -> TrainConfig:
 
 # What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
 # were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
-RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "collector.frames_per_batch", "model.")
+RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.normalize_reward",
+                "collector.frames_per_batch", "model.")
 
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:

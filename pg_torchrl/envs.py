@@ -293,12 +293,13 @@ def make_env(
     seed: int | None = None,
     obs_norm: ObservationNorm | None = None,
     reward_shaping: Transform | None = None,
+    reward_norm: Transform | None = None,
     backend: str = "vector",
     device: str | torch.device = "cpu",
 ) -> EnvBase:
     """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with
-    ``reward_shaping`` (e.g. :class:`~pg_torchrl.shaping.PotentialShaping`, on raw observations) and then
-    ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
+    ``reward_shaping`` (e.g. :class:`~pg_torchrl.shaping.PotentialShaping`, on raw observations), then
+    ``reward_norm`` (e.g. :class:`~pg_torchrl.reward_norm.RewardNormalization`) and then ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
     envs). ``"episode_reward"`` is always the true, unshaped return.
 
     ``backend`` (how the envs are batched; measured by ``python -m benchmarks.breakdown backends``):
@@ -331,6 +332,8 @@ def make_env(
         transforms = [StepCounter(), RewardSum()]
     if reward_shaping is not None:  # after RewardSum: "episode_reward" stays the true return
         transforms.append(reward_shaping)
+    if reward_norm is not None:  # e.g. pg_torchrl.reward_norm.RewardNormalization, on the (shaped) reward
+        transforms.append(reward_norm)
     if obs_norm is not None:
         transforms.append(obs_norm)
     if transforms:

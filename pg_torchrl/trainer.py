@@ -27,6 +27,7 @@ from pg_torchrl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_check
 from pg_torchrl.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_
+from pg_torchrl.reward_norm import RewardNormalization
 from pg_torchrl.shaping import PotentialShaping, make_potential
 from pg_torchrl.updates import NonFiniteLossError, linear_schedule
 
@@ -121,8 +122,13 @@ class Trainer:
         shaping = None
         if cfg.env.shaping != "none":  # the training reward only; evaluation reports the true return
             shaping = PotentialShaping(make_potential(cfg.env.shaping, cfg.env.shaping_scale), gamma=cfg.estimator.gamma)
+        self.reward_norm = None  # the training reward only, as shaping
+        if cfg.env.normalize_reward:
+            self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, num_envs=cfg.env.num_envs,
+                                                   clip=cfg.env.reward_clip)
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
-                            reward_shaping=shaping, backend=cfg.env.backend, device=cfg.device)
+                            reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
+                            device=cfg.device)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
         self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device)
         m = cfg.model
@@ -242,7 +248,7 @@ class Trainer:
 
     def state_dict(self) -> dict:
         """Everything the rest of the run depends on, between two iterations: networks, the update rule's
-        state (optimizer, counter, carried episodes, β, ε), observation statistics, every RNG (Python, numpy,
+        state (optimizer, counter, carried episodes, β, ε), observation and reward statistics, every RNG (Python, numpy,
         torch), the envs (for the ``vector`` backend: the gymnasium envs themselves, their episode counters
         and current observation), counters, the history and the annealing anchor. Plain tensors, numbers,
         strings and bytes: it loads with ``torch.load(weights_only=True)``."""
@@ -252,6 +258,7 @@ class Trainer:
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict() if self.critic is not None else None,
             "obs_norm": self.obs_norm.state_dict() if self.obs_norm is not None else None,
+            "reward_norm": self.reward_norm.state_dict() if self.reward_norm is not None else None,
             "update": self.update.state_dict(),
             "config": to_dict(self.cfg),
             "iteration": self.iteration,
@@ -278,6 +285,8 @@ class Trainer:
         if weights_only:
             return
         self.update.load_state_dict(state["update"])
+        if self.reward_norm is not None and state.get("reward_norm") is not None:
+            self.reward_norm.load_state_dict(state["reward_norm"])
         self.iteration, self.frames = state["iteration"], state["frames"]
         self.seconds = state.get("seconds", math.nan)  # NaN: a checkpoint from before training time was kept
         self.history = History(**state["history"])

@@ -224,15 +224,16 @@ def resumed_batch(trainer):
     return batch
 
 
-@pytest.mark.parametrize("config,frames,stop_after", [
-    ("trpo_mountaincar.yaml", 6144, 1),  # potential-based shaping and observation normalization
-    ("ppo_pendulum.yaml", 12288, 1),  # continuous actions, GAE, minibatches through the ReplayBuffer
-    ("a2c_mountaincar_continuous.yaml", 2000, 2),  # RMSprop, clipped box actions
-    ("reinforce_mountaincar_continuous.yaml", 6144, 1),  # carried unfinished episodes
-    ("ppo_kl_cartpole.yaml", 1536, 2),  # adaptive β
+@pytest.mark.parametrize("config,frames,stop_after,extra", [
+    ("trpo_mountaincar.yaml", 6144, 1, []),  # potential-based shaping and observation normalization
+    ("ppo_pendulum.yaml", 12288, 1, []),  # continuous actions, GAE, minibatches through the ReplayBuffer
+    ("a2c_mountaincar_continuous.yaml", 2000, 2, []),  # RMSprop, clipped box actions
+    ("reinforce_mountaincar_continuous.yaml", 6144, 1, []),  # carried unfinished episodes
+    ("ppo_kl_cartpole.yaml", 1536, 2, []),  # adaptive β
+    ("a2c_pendulum.yaml", 1280, 7, ["env.normalize_reward=true"]),  # reward normalization's running statistics
 ])
-def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, tmp_path):
-    common = [f"collector.total_frames={frames}", *QUIET, f"logger.run_dir={tmp_path}"]
+def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, extra, tmp_path):
+    common = [f"collector.total_frames={frames}", *QUIET, f"logger.run_dir={tmp_path}", *extra]
     whole = Trainer(load_config(CONFIGS / config, [*common, "logger.name=whole"]))
     whole.train()
     cut = Trainer(load_config(CONFIGS / config, [*common, "logger.name=cut"]))

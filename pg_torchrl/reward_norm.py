@@ -1,0 +1,77 @@
+"""Return-based reward normalization (Stable-Baselines3's ``VecNormalize(norm_reward=True)``) as a TorchRL
+``Transform``, for the training env only.
+
+Per sub-env ``i`` it keeps the running discounted return of the episode in progress, and over all envs
+and steps the running variance of those returns:
+
+    (1) Rᵢ ← γ Rᵢ + rᵢ                                   (before the step's reward is scaled)
+    (2) Var[R] updated with the B values Rᵢ of this step (parallel Welford; count starts at ε_count = 1e-4)
+    (3) r̃ᵢ = clip(rᵢ / √(Var[R] + ε), −c, c)
+    (4) Rᵢ ← 0 where the step ended the episode (done)
+
+The scale is the std of the discounted return, not of the reward: it keeps the critic's targets of order 1
+whatever the reward's scale and the horizon, and leaves the reward's sign and zero where they are (no mean
+is subtracted). γ is the estimator's. Evaluation never sees it (the true return is what it reports), and
+``"episode_reward"`` stays the true, unscaled return. The statistics are buffers: they travel in the
+transform's ``state_dict``, hence in the checkpoint, and a resumed run continues them exactly.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import Transform
+
+__all__ = ["RewardNormalization"]
+
+
+class RewardNormalization(Transform):
+    """Scale ``"reward"`` by the running std of the discounted return (eqs. 1–4), clipped to ``±clip``.
+
+    Args:
+        gamma: the discount of the return whose std scales the reward (the estimator's γ).
+        num_envs: the batch size of the env it wraps (one running return per sub-env).
+        clip: ``c`` (default 10, SB3's ``clip_reward``).
+        epsilon: ``ε`` (default 1e-8, SB3's).
+        reward_key, done_key: the keys read.
+    """
+
+    def __init__(self, *, gamma: float, num_envs: int, clip: float = 10.0, epsilon: float = 1e-8,
+                 reward_key="reward", done_key="done"):
+        super().__init__(in_keys=[reward_key], out_keys=[reward_key])
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        if not clip > 0 or not epsilon > 0:
+            raise ValueError(f"clip and epsilon must be > 0, got {clip} and {epsilon}")
+        self.gamma, self.clip, self.epsilon = float(gamma), float(clip), float(epsilon)
+        self.reward_key, self.done_key = reward_key, done_key
+        # float64 statistics, as SB3's RunningMeanStd; the count starts at 1e-4 as SB3's does
+        self.register_buffer("returns", torch.zeros(num_envs, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("var", torch.ones((), dtype=torch.float64))
+        self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64))
+
+    def _update(self, x: torch.Tensor) -> None:
+        """Eq. (2): merge the batch ``x`` into (mean, var, count) (Chan et al.'s parallel update)."""
+        batch_mean, batch_var, n = x.mean(), x.var(correction=0), x.numel()
+        delta, total = batch_mean - self.mean, self.count + n
+        m2 = self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total
+        self.mean.copy_(self.mean + delta * n / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        reward = next_tensordict.get(self.reward_key)
+        r = reward.reshape(-1).to(torch.float64)
+        if r.numel() != self.returns.numel():
+            raise ValueError(f"RewardNormalization was built for {self.returns.numel()} envs, the reward has "
+                             f"{r.numel()} entries")
+        self.returns.mul_(self.gamma).add_(r)  # eq. (1)
+        self._update(self.returns)  # eq. (2)
+        scaled = (r / (self.var + self.epsilon).sqrt()).clamp(-self.clip, self.clip)  # eq. (3)
+        next_tensordict.set(self.reward_key, scaled.to(reward.dtype).reshape(reward.shape))
+        done = next_tensordict.get(self.done_key).reshape(-1)
+        self.returns.masked_fill_(done, 0.0)  # eq. (4)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return tensordict_reset
