@@ -1,12 +1,14 @@
 # A2C on Pendulum-v1 (continuous torque), after RL Zoo's A2C Pendulum settings where they map onto ours:
 # 8 envs, 8-step rollouts, γ 0.9, RMSprop 7e-4, vf_coef 0.4, max_grad_norm 0.5, observation normalization,
-# log-std initialized at −2. (The Zoo also normalizes rewards and uses gSDE; we do neither.)
+# log-std initialized at −2, return-based reward normalization (VecNormalize's, clip 10). (The Zoo also uses
+# gSDE; we do not.) Seed 0, 1M steps: final eval −1705.4 without reward normalization, −148.8 with it.
 algorithm: a2c
 seed: 0
 env:
   id: Pendulum-v1
   num_envs: 8
   normalize_obs: true
+  normalize_reward: true
 collector:
   frames_per_batch: 64
   total_frames: 1000000
