@@ -37,11 +37,9 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _run(trainer) -> int:
-    from pg_torchrl import trainer as trainer_module
+    from pg_torchrl.trainer import TrainingInterrupted
     from pg_torchrl.updates import NonFiniteLossError
 
-    # raised by train() after it saved the last consistent state on a first Ctrl-C / SIGTERM
-    interrupted = getattr(trainer_module, "TrainingInterrupted", ())
     cfg = trainer.cfg
     print(f"training {cfg.algorithm} ({cfg.estimator.name}) on {cfg.env.id} for {cfg.collector.total_frames} "
           f"frames; run directory: {trainer.run_dir}", flush=True)
@@ -50,12 +48,12 @@ def _run(trainer) -> int:
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    except interrupted as err:
+    except TrainingInterrupted as err:  # a first Ctrl-C / SIGTERM: train() saved the last consistent state
         print(f"\ninterrupted ({err.signal}); checkpoint saved at {err.frames} frames: {err.checkpoint} "
               f"(continue with: pg-torchrl resume {err.checkpoint})", file=sys.stderr)
         return 130
     except KeyboardInterrupt:  # a second signal: train() saved nothing new
-        last = _last_checkpoint(trainer)
+        last = trainer.last_checkpoint
         if last is None:
             print(f"\ninterrupted at {trainer.frames} frames; no checkpoint was saved", file=sys.stderr)
         else:
@@ -73,20 +71,6 @@ def _run(trainer) -> int:
     print(f"checkpoint:     {summary['checkpoint']}")
     print(f"learning curve: {summary['learning_curve']}")
     return 0
-
-
-def _last_checkpoint(trainer):
-    """``(frames, path)`` of the newest checkpoint that exists, or None: the trainer's record of it, else
-    (a trainer without one) the run directory's file as it is on disk."""
-    if hasattr(trainer, "last_checkpoint"):
-        return trainer.last_checkpoint
-    from pg_torchrl.checkpoint import load_checkpoint
-
-    path = trainer.run_dir / "checkpoint.pt"
-    try:
-        return load_checkpoint(path)["frames"], path
-    except (CheckpointError, KeyError):
-        return None
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -356,9 +356,9 @@ RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
-    ``env.num_envs``, ``env.normalize_obs``, ``collector.frames_per_batch`` or any ``model.*`` key, or a
-    ``collector.total_frames`` below the ``frames`` the checkpoint has already trained (equal: the run just
-    ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
+    ``env.num_envs``, ``env.normalize_obs``, ``env.normalize_reward``, ``collector.frames_per_batch`` or any
+    ``model.*`` key, or a ``collector.total_frames`` below the ``frames`` the checkpoint has already trained
+    (equal: the run just ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
     changed = [k for k in config_differences(saved, new)
                if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]
     if changed:

@@ -55,15 +55,17 @@ class _AllowList(pickle.Unpickler):
     """Unpickles gymnasium envs only: classes from gymnasium and numpy (and the builtins pickle uses), and
     our CartPole vector env."""
 
-    ALLOWED = ("gymnasium.", "numpy.", "numpy", "collections", "copyreg", "builtins")
+    PACKAGES = ("gymnasium", "numpy", "collections", "copyreg")
+    BUILTINS = ("getattr", "set", "frozenset", "slice", "range", "complex", "bytearray", "object", "dict", "list",
+                "tuple", "float")
 
     def find_class(self, module: str, name: str):
         if module == __name__ and name == "_MaskedResetCartPoleVectorEnv":
             return _MaskedResetCartPoleVectorEnv
-        if module == "builtins" and name not in ("getattr", "set", "frozenset", "slice", "range", "complex",
-                                                 "bytearray", "object", "dict", "list", "tuple", "float"):
-            raise pickle.UnpicklingError(f"refused builtins.{name} in a saved env state")
-        if not module.startswith(self.ALLOWED):
+        if module == "builtins":
+            if name not in self.BUILTINS:
+                raise pickle.UnpicklingError(f"refused builtins.{name} in a saved env state")
+        elif not any(module == p or module.startswith(p + ".") for p in self.PACKAGES):
             raise pickle.UnpicklingError(f"refused {module}.{name} in a saved env state (gymnasium/numpy only)")
         return super().find_class(module, name)
 
@@ -299,8 +301,8 @@ def make_env(
 ) -> EnvBase:
     """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with
     ``reward_shaping`` (e.g. :class:`~pg_torchrl.shaping.PotentialShaping`, on raw observations), then
-    ``reward_norm`` (e.g. :class:`~pg_torchrl.reward_norm.RewardNormalization`) and then ``obs_norm`` when given (share one ``ObservationNorm``'s statistics between training and evaluation
-    envs). ``"episode_reward"`` is always the true, unshaped return.
+    ``reward_norm`` (e.g. :class:`~pg_torchrl.reward_norm.RewardNormalization`) and then ``obs_norm`` when
+    given (share one ``ObservationNorm``'s statistics between training and evaluation envs). ``"episode_reward"`` is always the true, unshaped return.
 
     ``backend`` (how the envs are batched; measured by ``python -m benchmarks.breakdown backends``):
 

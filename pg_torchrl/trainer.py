@@ -207,7 +207,7 @@ class Trainer:
         self._lock_file = f
         for stale in self.run_dir.glob(".*.tmp*"):  # an atomic write killed before its rename
             stale.unlink()
-        if getattr(self, "_replace", False):  # logger.overwrite=true on a directory that held a run
+        if self._replace:  # logger.overwrite=true on a directory that held a run
             for name in ("checkpoint.pt", "config.yaml", "learning_curve.png"):
                 (self.run_dir / name).unlink(missing_ok=True)
             shutil.rmtree(self.run_dir / "logs", ignore_errors=True)

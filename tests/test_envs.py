@@ -198,3 +198,21 @@ def test_continuous_actions_are_clipped_to_the_box_before_the_env_steps():
     out, _ = env.step_and_maybe_reset(td)
     assert out["next", "observation"].flatten().tolist() == [1.0, -2.0, 0.5]
     assert out["action"].flatten().tolist() == [5.0, -7.0, 0.5]
+
+
+def test_a_saved_env_state_unpickles_gymnasium_and_numpy_only():
+    import os
+    import pickle
+
+    from pg_torchrl.envs import _safe_unpickle
+
+    class Payload:
+        def __reduce__(self):
+            return os.system, ("echo pwned",)
+
+    for blob in (pickle.dumps(Payload()), pickle.dumps(eval), pickle.dumps(__import__("subprocess").Popen)):
+        with pytest.raises(pickle.UnpicklingError, match="refused"):
+            _safe_unpickle(blob)
+    env = make_env("Pendulum-v1", 2, seed=0)
+    env.reset()
+    assert len(_safe_unpickle(env.run_state()["envs"])) == 2  # SyncVectorEnv's sub-envs come back

@@ -253,14 +253,6 @@ def test_non_finite_evaluation_returns_exit_1(checkpoint, monkeypatch, capsys):
     assert json.loads(capsys.readouterr().out)["episodes"] == 2
 
 
-class _Interrupted(KeyboardInterrupt):
-    """The trainer's contract: raised after a checkpoint of the last consistent state was saved."""
-
-    def __init__(self, signal: str, frames: int, checkpoint: Path):
-        super().__init__(signal)
-        self.signal, self.frames, self.checkpoint = signal, frames, checkpoint
-
-
 class _StubTrainer:
     """What the CLI reads of a trainer: its config, run directory, frames and last checkpoint; train() raises."""
 
@@ -272,12 +264,11 @@ class _StubTrainer:
         raise self._raises
 
 
-def test_a_first_interrupt_names_the_saved_checkpoint(monkeypatch, capsys):
-    import pg_torchrl.trainer
+def test_a_first_interrupt_names_the_saved_checkpoint(capsys):
+    from pg_torchrl.trainer import TrainingInterrupted
 
-    monkeypatch.setattr(pg_torchrl.trainer, "TrainingInterrupted", _Interrupted, raising=False)
     ckpt = Path("runs/x/checkpoint.pt")
-    assert cli._run(_StubTrainer(_Interrupted("SIGTERM", 512, ckpt), (512, ckpt))) == 130
+    assert cli._run(_StubTrainer(TrainingInterrupted("SIGTERM", 512, ckpt), (512, ckpt))) == 130
     err = capsys.readouterr().err
     assert "interrupted (SIGTERM); checkpoint saved at 512 frames: runs/x/checkpoint.pt" in err
     assert "pg-torchrl resume runs/x/checkpoint.pt" in err

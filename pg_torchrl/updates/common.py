@@ -67,10 +67,9 @@ class Update:
         return logs
 
     def _check_parameters(self, index: int) -> None:
-        """Every parameter of the loss finite after the update (one fused max-norm per batch, which overflows
-        only on a non-finite entry): a step that went
-        non-finite mid-batch is caught by the next step's loss check, the last one here — before anything
-        can be checkpointed."""
+        """Every parameter of the loss finite after the update (one fused max-norm per batch, non-finite only
+        on a non-finite entry): a step that went non-finite mid-batch is caught by the next step's loss
+        check, the last one here — before anything can be checkpointed."""
         params = self._loss_params
         with torch.no_grad():
             finite = not params or bool(torch.isfinite(torch.stack(torch._foreach_norm(params, float("inf")))).all())
