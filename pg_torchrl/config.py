@@ -20,7 +20,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, sections
 from pg_torchrl.envs import BACKENDS, check_env_id
-from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, INITS
+from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, EXPLORATIONS, INITS
 from pg_torchrl.objectives.functional import CRITIC_LOSSES
 from pg_torchrl.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
@@ -68,8 +68,12 @@ class ModelConfig:
     activation: str = "tanh"  # tanh | relu | elu
     critic: bool = False  # learn V_φ (a baseline for REINFORCE; required by A2C)
     shared: bool = False  # actor and critic share the hidden layers (needs critic)
-    continuous_distribution: str = "tanh_normal"  # tanh_normal | normal (Box actions)
-    init_log_std: float = 0.0
+    # Box actions: tanh_normal (squashed into the box) | normal (the env gets the sample as it is) |
+    # normal_clipped (the env gets the sample clipped to the box; the sample's log-prob is trained: SB3's)
+    continuous_distribution: str = "tanh_normal"
+    init_log_std: float = 0.0  # log σ at init (gsde: every entry of the d_features × d_action matrix)
+    exploration: str = "gaussian"  # gaussian (state-independent log-std) | gsde (state-dependent; normal*)
+    sde_sample_freq: int = -1  # gsde: new noise every k steps (-1: once per rollout, i.e. per batch)
     init: str = "default"  # default (PyTorch's) | orthogonal (gain √2 hidden, 0.01 policy out, 1 value out)
 
 
@@ -209,6 +213,15 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.model.continuous_distribution in CONTINUOUS_DISTRIBUTIONS, "model.continuous_distribution",
              cfg.model.continuous_distribution, f"one of {CONTINUOUS_DISTRIBUTIONS}")
     _require(cfg.model.init in INITS, "model.init", cfg.model.init, f"one of {INITS}")
+    _require(cfg.model.exploration in EXPLORATIONS, "model.exploration", cfg.model.exploration,
+             f"one of {EXPLORATIONS}")
+    _require(cfg.model.sde_sample_freq == -1 or cfg.model.sde_sample_freq >= 1, "model.sde_sample_freq",
+             cfg.model.sde_sample_freq, "-1 (new noise once per rollout) or an integer >= 1")
+    if cfg.model.exploration == "gsde":
+        _require(cfg.model.continuous_distribution != "tanh_normal", "model.continuous_distribution",
+                 cfg.model.continuous_distribution, "'normal' or 'normal_clipped' with model.exploration=gsde")
+        _require(not cfg.model.shared, "model.shared", cfg.model.shared,
+                 "false with model.exploration=gsde (separate actor and critic networks)")
     _require(cfg.loss.loss_critic_type in (None, *CRITIC_LOSSES), "loss.loss_critic_type",
              cfg.loss.loss_critic_type, f"one of {CRITIC_LOSSES} or null")
     _require(0.0 <= cfg.estimator.gamma <= 1.0, "estimator.gamma", cfg.estimator.gamma, "a value in [0, 1]")
@@ -263,7 +276,9 @@ def validate(cfg: TrainConfig) -> None:
         algorithm.check(cfg, _require)
     _require(not ESTIMATORS[cfg.estimator.name].needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
-    _check_env(cfg.env.id)
+    space = _check_env(cfg.env.id)
+    _require(cfg.model.exploration == "gaussian" or isinstance(space, gym.spaces.Box), "model.exploration",
+             cfg.model.exploration, f"'gaussian' for env.id={cfg.env.id!r}: gSDE needs Box actions, not {space}")
 
 
 def _floats(obj, prefix: str = ""):
@@ -297,7 +312,8 @@ def _check_device(device: str) -> None:
         raise ConfigError(f"device={device!r}: CUDA is not available on this machine")
 
 
-def _check_env(env_id: str) -> None:
+def _check_env(env_id: str) -> gym.Space:
+    """``env_id``'s action space, after checking that the policies can serve it."""
     try:
         check_env_id(env_id)
     except ValueError as err:
@@ -317,6 +333,7 @@ def _check_env(env_id: str) -> None:
         )
     if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
         raise ConfigError(f"env.id={env_id!r}: observation space {obs_space} is not a flat Box vector")
+    return space
 
 
 def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:

@@ -26,7 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Compose, EnvBase, ObservationNorm, Transform, TransformedEnv
 
-__all__ = ["VectorGymEnv", "make_vector_env", "make_env", "check_env_id", "fit_obs_norm", "BACKENDS"]
+__all__ = ["VectorGymEnv", "ClipAction", "make_vector_env", "make_env", "check_env_id", "fit_obs_norm", "BACKENDS"]
 
 
 class _MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
@@ -125,9 +125,12 @@ class VectorGymEnv(EnvBase):
 
     Args:
         vec_env: e.g. from :func:`make_vector_env`.
+        clip_actions: continuous actions reach the env clipped to its box (the batch keeps the sampled
+            action, whose log-probability the losses use); ``False``: as they are.
     """
 
-    def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu"):
+    def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu",
+                 clip_actions: bool = True):
         mode = vec_env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.DISABLED:
             raise ValueError(
@@ -154,9 +157,9 @@ class VectorGymEnv(EnvBase):
         self._restore: dict | None = None  # a saved run state the next full reset returns (see set_run_state)
         self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
         space = vec_env.single_action_space
-        # continuous actions are clipped to the box before the env sees them (an unsquashed Normal sample may
+        # continuous actions clipped to the box before the env sees them (an unsquashed Normal sample may
         # leave it); the batch keeps the sampled action, whose log-probability the losses use
-        self._bounds = None if self._discrete else (space.low, space.high)
+        self._bounds = None if self._discrete or not clip_actions else (space.low, space.high)
 
     def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
         te = torch.as_tensor(terminated, dtype=torch.bool).reshape(-1, 1)
@@ -196,8 +199,10 @@ class VectorGymEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
-        if not self._discrete:
+        if self._bounds is not None:
             action = np.clip(action, *self._bounds).astype(self.vec_env.single_action_space.dtype, copy=False)
+        elif not self._discrete:
+            action = action.astype(self.vec_env.single_action_space.dtype, copy=False)
         obs, reward, terminated, truncated, _ = self.vec_env.step(action)
         self._last_obs = obs
         self._return += reward
@@ -285,6 +290,18 @@ class VectorGymEnv(EnvBase):
             self.vec_env.action_space.seed(seed)
 
 
+class ClipAction(Transform):
+    """The env receives ``"action"`` clipped to the action spec's box, ``clamp(a, low, high)``; the
+    tensordict the collector stores keeps the unclipped sample (an inverse transform works on a copy)."""
+
+    def __init__(self):
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=["action"], out_keys_inv=["action"])
+
+    def _inv_apply_transform(self, action: torch.Tensor) -> torch.Tensor:
+        space = self.parent.base_env.action_spec.space
+        return torch.maximum(torch.minimum(action, space.high.to(action)), space.low.to(action))
+
+
 BACKENDS = ("vector", "serial", "parallel", "gym")
 
 
@@ -298,6 +315,7 @@ def make_env(
     reward_norm: Transform | None = None,
     backend: str = "vector",
     device: str | torch.device = "cpu",
+    clip_actions: bool = False,
 ) -> EnvBase:
     """``num_envs`` copies of ``env_id`` stepped together, wrapped in a ``TransformedEnv`` with
     ``reward_shaping`` (e.g. :class:`~pg_torchrl.shaping.PotentialShaping`, on raw observations), then
@@ -307,21 +325,25 @@ def make_env(
     ``backend`` (how the envs are batched; measured by ``python -m benchmarks.breakdown backends``):
 
     - ``"vector"`` (default, the fastest here): :class:`VectorGymEnv`, gymnasium's vector env in this
-      process — numpy-vectorized for CartPole. Continuous actions reach the env clipped to its box; the
-      other backends pass the sampled action as it is (gymnasium's classic-control envs clip it themselves,
-      but MountainCarContinuous charges its action cost on the unclipped value).
+      process — numpy-vectorized for CartPole.
     - ``"serial"``: TorchRL's ``SerialEnv`` of ``GymEnv``s, stepped one after another in this process.
     - ``"parallel"``: TorchRL's ``ParallelEnv``, one subprocess per env.
     - ``"gym"``: TorchRL's ``GymEnv(env_id, num_envs=...)``, gymnasium's async vector env in subprocesses.
 
     The last three get ``StepCounter`` and ``RewardSum`` to provide ``"step_count"`` and
     ``"episode_reward"`` as :class:`VectorGymEnv` does.
+
+    ``clip_actions`` (Box actions; the ``normal_clipped`` policy): the env receives the action clipped to its
+    box, on every backend (:class:`VectorGymEnv`'s own clip, :class:`ClipAction` on the others); the batch
+    keeps the sample. Otherwise the env receives the sample as it is (gymnasium's classic-control and MuJoCo
+    envs then apply their own bounds, but MountainCarContinuous and MuJoCo charge their action cost on the
+    unclipped value).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     check_env_id(env_id)
     if backend == "vector":
-        env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs), device=device)
+        env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs), device=device, clip_actions=clip_actions)
         transforms = []
     else:
         from torchrl.envs import GymEnv, ParallelEnv, RewardSum, SerialEnv, StepCounter
@@ -332,6 +354,8 @@ def make_env(
             batched = SerialEnv if backend == "serial" else ParallelEnv
             env = batched(num_envs, functools.partial(GymEnv, env_id, device=device, categorical_action_encoding=True))
         transforms = [StepCounter(), RewardSum()]
+        if clip_actions and isinstance(env.action_spec, Bounded):
+            transforms.append(ClipAction())
     if reward_shaping is not None:  # after RewardSum: "episode_reward" stays the true return
         transforms.append(reward_shaping)
     if reward_norm is not None:  # e.g. pg_torchrl.reward_norm.RewardNormalization, on the (shaped) reward

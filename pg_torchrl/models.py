@@ -1,8 +1,12 @@
 """Actor and critic builders from an env's specs.
 
 - Discrete actions (``Categorical`` spec): an MLP to logits, ``torch.distributions.Categorical``.
-- Box actions (``Bounded`` spec): an MLP to the mean, a state-independent log-std parameter, and either
-  a ``TanhNormal`` squashed into the action bounds (default) or an ``IndependentNormal``.
+- Box actions (``Bounded`` spec): an MLP to the mean and a Gaussian around it, as a ``TanhNormal`` squashed
+  into the action bounds (``tanh_normal``, default) or an ``IndependentNormal`` (``normal``: the env receives
+  the sample as it is; ``normal_clipped``: the env receives it clipped to the box, as SB3 does — see
+  :func:`pg_torchrl.envs.make_env`'s ``clip_actions``). The exploration noise is either state-independent (a
+  log-std parameter per action dim, ``exploration="gaussian"``) or generalized state-dependent
+  (``exploration="gsde"``, :class:`GSDEHead` and :class:`GSDEActor`).
 
 Actors are TorchRL ``ProbabilisticActor``s that write ``"action"`` and ``"action_log_prob"``; critics
 are ``ValueOperator``s that write ``"state_value"``.
@@ -20,10 +24,12 @@ from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.modules.distributions.utils import sample_and_log_prob
 
-__all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "PolicyActor", "ACTIVATIONS", "INITS"]
+__all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "PolicyActor", "GSDEHead", "GSDEActor",
+           "reset_exploration_noise", "ACTIVATIONS", "INITS", "CONTINUOUS_DISTRIBUTIONS", "EXPLORATIONS"]
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
-CONTINUOUS_DISTRIBUTIONS = ("tanh_normal", "normal")
+CONTINUOUS_DISTRIBUTIONS = ("tanh_normal", "normal", "normal_clipped")
+EXPLORATIONS = ("gaussian", "gsde")  # state-independent log-std | generalized state-dependent exploration
 INITS = ("default", "orthogonal")  # PyTorch's default (Kaiming-uniform) | SB3 / CleanRL's orthogonal
 
 
@@ -80,14 +86,105 @@ class PolicyActor(ProbabilisticActor):
         return tensordict
 
 
-def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str) -> MLP:
+class GSDEHead(nn.Module):
+    """Generalized state-dependent exploration (gSDE; Raffin, Kober & Stulp 2021), SB3's form.
+
+    With features ``z = f(s)`` (the policy's last hidden layer, ``trunk``), the mean ``μ = W_μ z + b``
+    (``mean``) and a log-std matrix ``log σ ∈ ℝ^{d_z × d_a}`` (``log_std``, every entry ``init_log_std``):
+
+    - exploring, the action is ``a = μ(s) + ε(s)`` with ``ε(s) = z(s)ᵀ E`` and one noise matrix
+      ``E_{ij} ~ N(0, σ_{ij}²)`` per env, held for ``sample_freq`` steps (``-1``: until :meth:`reset_noise`,
+      which the trainer calls at the start of every rollout, as SB3);
+    - given ``s``, ``a`` is Gaussian over the draws of ``E``: ``a ~ N(μ(s), diag(v(s)))`` with
+      ``v_j(s) = Σ_i z_i(s)² σ_{ij}² + 10⁻⁶`` — the distribution whose log-probability and entropy the losses
+      use (``forward`` returns ``(μ, √v)``).
+
+    ``z`` enters the variance and the noise detached (SB3's ``learn_features=False``): the std is learned
+    through ``log σ`` alone, the features through the mean. ``forward`` is the stock ``(loc, scale)``
+    interface; :meth:`explore` also returns the action drawn with the held noise.
+    """
+
+    epsilon = 1e-6
+
+    def __init__(self, trunk: nn.Module, mean: nn.Linear, init_log_std: float = 0.0, sample_freq: int = -1):
+        super().__init__()
+        if sample_freq != -1 and sample_freq < 1:
+            raise ValueError(f"sample_freq must be -1 (once per rollout) or >= 1, got {sample_freq}")
+        self.trunk, self.mean = trunk, mean
+        self.log_std = nn.Parameter(torch.full((mean.in_features, mean.out_features), float(init_log_std)))
+        self.sample_freq = sample_freq
+        self.reset_noise()
+
+    def reset_noise(self) -> None:
+        """Draw fresh noise matrices at the next exploring step (and count ``sample_freq`` from there)."""
+        self._noise: torch.Tensor | None = None  # [*B, d_z, d_a]; not state: drawn anew from the torch RNG
+        self._steps = 0
+
+    def _scale(self, z: torch.Tensor) -> torch.Tensor:
+        variance = z.detach().pow(2) @ self.log_std.exp().pow(2)  # v_j = Σ_i z_i² σ_ij²
+        return (variance + self.epsilon).sqrt()
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.trunk(obs)
+        return self.mean(z), self._scale(z)
+
+    def explore(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(μ, √v, a = μ + zᵀE)`` with the held noise ``E``, drawn anew every ``sample_freq`` calls."""
+        z = self.trunk(obs)
+        loc, scale = self.mean(z), self._scale(z)
+        shape = (*z.shape[:-1], *self.log_std.shape)
+        resample = self.sample_freq > 0 and self._steps % self.sample_freq == 0
+        if self._noise is None or self._noise.shape != shape or resample:
+            std = self.log_std.detach().exp()
+            self._noise = torch.randn(shape, dtype=std.dtype, device=std.device) * std  # E_ij ~ N(0, σ_ij²)
+        self._steps += 1
+        noise = (z.detach().unsqueeze(-2) @ self._noise).squeeze(-2)  # ε_j = Σ_i z_i E_ij
+        return loc, scale, loc + noise
+
+
+class GSDEActor(ProbabilisticActor):
+    """A ``ProbabilisticActor`` over a :class:`GSDEHead`: its distribution is ``IndependentNormal(μ, √v)``
+    (the stock path: ``get_dist`` in the losses, deterministic evaluation → ``μ``), and when sampling
+    (``ExplorationType.RANDOM``, the collector) the action is the head's ``μ + zᵀE`` with the held noise,
+    written with its log-probability under that distribution."""
+
+    def reset_noise(self) -> None:
+        self.module[0].module.reset_noise()
+
+    def forward(self, *args, **kwargs):
+        params_module, prob = self.module[0], self.module[-1]
+        kind = interaction_type() or prob.default_interaction_type
+        if kind is not InteractionType.RANDOM or len(args) != 1 or kwargs or not isinstance(args[0], TensorDictBase):
+            return super().forward(*args, **kwargs)
+        tensordict = args[0]
+        loc, scale, action = params_module.module.explore(tensordict.get(params_module.in_keys[0]))
+        tensordict.set("loc", loc)
+        tensordict.set("scale", scale)
+        tensordict.set(prob.dist_sample_keys[0], action)
+        tensordict.set(prob.log_prob_key, prob.get_dist(tensordict).log_prob(action))
+        return tensordict
+
+
+def reset_exploration_noise(actor: nn.Module) -> None:
+    """Start a rollout: every :class:`GSDEHead` in ``actor`` draws new noise at its next step (other actors:
+    nothing to do)."""
+    for module in actor.modules():
+        if isinstance(module, GSDEHead):
+            module.reset_noise()
+
+
+def _activation(activation: str) -> type[nn.Module]:
     if activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    return ACTIVATIONS[activation]
+
+
+def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str) -> MLP:
     return MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden_sizes),
-        activation_class=ACTIVATIONS[activation],
+        activation_class=_activation(activation),
     )
 
 
@@ -105,14 +202,28 @@ def make_actor(
     activation: str = "tanh",
     continuous_distribution: str = "tanh_normal",
     init_log_std: float = 0.0,
+    exploration: str = "gaussian",
+    sde_sample_freq: int = -1,
 ) -> ProbabilisticActor:
-    """A policy for ``env``'s action spec (``Categorical`` or ``Bounded``), reading ``"observation"``."""
-    return _actor(env, _obs_dim(env), "observation", hidden_sizes, activation, continuous_distribution, init_log_std)
+    """A policy for ``env``'s action spec (``Categorical`` or ``Bounded``), reading ``"observation"``.
+    ``exploration="gsde"`` (Box actions, ``normal`` or ``normal_clipped``): a :class:`GSDEActor` whose noise
+    is drawn anew every ``sde_sample_freq`` steps (``-1``: once per rollout)."""
+    return _actor(env, _obs_dim(env), "observation", hidden_sizes, activation, continuous_distribution, init_log_std,
+                  exploration, sde_sample_freq)
 
 
-def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distribution, init_log_std):
+def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distribution, init_log_std,
+           exploration="gaussian", sde_sample_freq=-1):
     spec = env.action_spec
+    if exploration not in EXPLORATIONS:
+        raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
+    if continuous_distribution not in CONTINUOUS_DISTRIBUTIONS:
+        raise ValueError(f"continuous_distribution must be one of {CONTINUOUS_DISTRIBUTIONS}, "
+                         f"got {continuous_distribution!r}")
     if isinstance(spec, CategoricalSpec):
+        if exploration != "gaussian":
+            raise ValueError(f"exploration={exploration!r} needs Box actions; {type(spec).__name__} actions "
+                             "explore by sampling their Categorical")
         net = _mlp(in_features, int(spec.n), hidden_sizes, activation)
         module = TensorDictModule(net, in_keys=[in_key], out_keys=["logits"])
         return PolicyActor(
@@ -125,18 +236,29 @@ def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distri
         )
     if isinstance(spec, Bounded):
         action_dim = int(spec.shape[-1])
-        head = _GaussianHead(_mlp(in_features, action_dim, hidden_sizes, activation), action_dim, init_log_std)
-        module = TensorDictModule(head, in_keys=[in_key], out_keys=["loc", "scale"])
         low, high = spec.space.low[0], spec.space.high[0]
         if continuous_distribution == "tanh_normal":
             dist_class, dist_kwargs = TanhNormal, {"low": low, "high": high, "tanh_loc": False}
-        elif continuous_distribution == "normal":
+        else:  # normal | normal_clipped: the same policy; the env wrapper clips (or not) what reaches the env
             dist_class, dist_kwargs = IndependentNormal, {"tanh_loc": False}
+        actor_class = PolicyActor
+        if exploration == "gsde":
+            if continuous_distribution == "tanh_normal":
+                raise ValueError("exploration='gsde' needs continuous_distribution 'normal' or 'normal_clipped' "
+                                 "(its actions are μ + zᵀE, unsquashed)")
+            if hidden_sizes:
+                trunk = MLP(in_features=in_features, out_features=int(hidden_sizes[-1]),
+                            num_cells=list(hidden_sizes[:-1]), activation_class=_activation(activation),
+                            activate_last_layer=True)
+                width = int(hidden_sizes[-1])
+            else:  # the features are the input (a shared trunk's "hidden")
+                trunk, width = nn.Identity(), in_features
+            head = GSDEHead(trunk, nn.Linear(width, action_dim), init_log_std, sde_sample_freq)
+            actor_class = GSDEActor
         else:
-            raise ValueError(
-                f"continuous_distribution must be 'tanh_normal' or 'normal', got {continuous_distribution!r}"
-            )
-        return PolicyActor(
+            head = _GaussianHead(_mlp(in_features, action_dim, hidden_sizes, activation), action_dim, init_log_std)
+        module = TensorDictModule(head, in_keys=[in_key], out_keys=["loc", "scale"])
+        return actor_class(
             module,
             in_keys=["loc", "scale"],
             spec=env.full_action_spec,
@@ -164,6 +286,8 @@ def make_actor_critic(
     activation: str = "tanh",
     continuous_distribution: str = "tanh_normal",
     init_log_std: float = 0.0,
+    exploration: str = "gaussian",
+    sde_sample_freq: int = -1,
 ):
     """``(actor, critic)``: separate MLPs, or with ``shared=True`` one trunk (the hidden layers, writing
     ``"hidden"``) under a linear policy head and a linear value head — TorchRL's ``ActorValueOperator``.
@@ -171,16 +295,20 @@ def make_actor_critic(
     if not shared:
         return (
             make_actor(env, hidden_sizes=hidden_sizes, activation=activation,
-                       continuous_distribution=continuous_distribution, init_log_std=init_log_std),
+                       continuous_distribution=continuous_distribution, init_log_std=init_log_std,
+                       exploration=exploration, sde_sample_freq=sde_sample_freq),
             make_critic(env, hidden_sizes=hidden_sizes, activation=activation),
         )
     if not hidden_sizes:
         raise ValueError("a shared trunk needs at least one hidden layer (model.hidden_sizes)")
+    if exploration == "gsde":  # the policy operator of ActorValueOperator would sample past GSDEActor's noise
+        raise ValueError("exploration='gsde' needs separate actor and critic networks (shared=False)")
     width = int(hidden_sizes[-1])
     trunk_net = MLP(in_features=_obs_dim(env), out_features=width, num_cells=list(hidden_sizes[:-1]),
                     activation_class=ACTIVATIONS[activation], activate_last_layer=True)
     trunk = TensorDictModule(trunk_net, in_keys=["observation"], out_keys=["hidden"])
-    policy = _actor(env, width, "hidden", (), activation, continuous_distribution, init_log_std)
+    policy = _actor(env, width, "hidden", (), activation, continuous_distribution, init_log_std, exploration,
+                    sde_sample_freq)
     value = ValueOperator(nn.Linear(width, 1), in_keys=["hidden"])
     both = ActorValueOperator(trunk, policy, value)
     return both.get_policy_operator(), both.get_value_operator()

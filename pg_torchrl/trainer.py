@@ -26,7 +26,7 @@ from pg_torchrl.algorithms import ALGORITHMS, make_estimator
 from pg_torchrl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint
 from pg_torchrl.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env
-from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_
+from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_, reset_exploration_noise
 from pg_torchrl.reward_norm import RewardNormalization
 from pg_torchrl.shaping import PotentialShaping, make_potential
 from pg_torchrl.updates import NonFiniteLossError, linear_schedule
@@ -126,14 +126,17 @@ class Trainer:
         if cfg.env.normalize_reward:
             self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, num_envs=cfg.env.num_envs,
                                                    clip=cfg.env.reward_clip)
+        m = cfg.model
+        clip = m.continuous_distribution != "normal"  # the env gets the sample clipped to its box (a no-op for tanh)
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
                             reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
-                            device=cfg.device)
+                            device=cfg.device, clip_actions=clip)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
-        self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device)
-        m = cfg.model
+        self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device,
+                                 clip_actions=clip)
         net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,
-               "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std}
+               "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std,
+               "exploration": m.exploration, "sde_sample_freq": m.sde_sample_freq}
         if m.critic:
             self.actor, self.critic = make_actor_critic(self.env, shared=m.shared, **net)
             self.critic.to(cfg.device)
@@ -364,6 +367,7 @@ class Trainer:
             auto_register_policy_transforms=False,
         )
         GlobalRNGState().load_state_dict(rng)
+        reset_exploration_noise(self.actor)  # gSDE: fresh noise for each rollout, drawn at its first step
         # The collector steps the very module we train when it runs in this process on this device: then
         # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
         # (docs/benchmarks.md, "The fast paths").
@@ -385,6 +389,7 @@ class Trainer:
                     last_return = batch_return if done.any() else last_return
                     t_update = time.perf_counter()
                     logs = self.update(batch)
+                    reset_exploration_noise(self.actor)
                     if sync_weights:
                         collector.update_policy_weights_()
                     self.iteration, self.frames = self.iteration + 1, self.frames + n

@@ -200,6 +200,24 @@ def test_continuous_actions_are_clipped_to_the_box_before_the_env_steps():
     assert out["action"].flatten().tolist() == [5.0, -7.0, 0.5]
 
 
+@pytest.mark.parametrize("backend", ["vector", "serial"])
+def test_clip_actions_on_every_backend(backend):
+    """make_env(clip_actions=True) (the normal_clipped policy): the env gets the action clipped to its box,
+    the batch keeps the sample; without it the env gets the sample as it is (MountainCarContinuous charges
+    0.1·a² on the unclipped action, so the reward shows which one it got)."""
+    rewards = {}
+    for clip in (True, False):
+        env = make_env("MountainCarContinuous-v0", 2, seed=0, backend=backend, clip_actions=clip)
+        td = env.reset()
+        td["action"] = torch.tensor([[3.0], [-0.5]])
+        out = env.step(td)
+        assert out["action"].flatten().tolist() == [3.0, -0.5]
+        rewards[clip] = out["next", "reward"].flatten()
+    assert rewards[True][0].item() == pytest.approx(-0.1 * 1.0**2, abs=1e-6)
+    assert rewards[False][0].item() == pytest.approx(-0.1 * 3.0**2, abs=1e-6)
+    assert rewards[True][1].item() == pytest.approx(rewards[False][1].item())
+
+
 def test_a_saved_env_state_unpickles_gymnasium_and_numpy_only():
     import os
     import pickle
