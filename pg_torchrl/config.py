@@ -41,6 +41,7 @@ class EnvConfig:
     num_envs: int = 8  # envs stepped together by the collector
     backend: str = "vector"  # vector (one process, fastest here) | serial | parallel | gym (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
+    running_obs_norm: bool = False  # running mean/std of the training observations (SB3's VecNormalize; obs_norm.py)
     shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
     shaping_scale: float = 1.0  # Φ = shaping_scale · potential; γ is the estimator's
     normalize_reward: bool = False  # training rewards ÷ running std of the discounted return (SB3's VecNormalize)
@@ -265,6 +266,8 @@ def validate(cfg: TrainConfig) -> None:
              "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
     _require(cfg.env.reward_clip > 0, "env.reward_clip", cfg.env.reward_clip, "a value > 0")
+    _require(not (cfg.env.normalize_obs and cfg.env.running_obs_norm), "env.running_obs_norm",
+             cfg.env.running_obs_norm, "false when env.normalize_obs is true (choose one observation normalization)")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
     _require(not cfg.model.shared or cfg.model.critic, "model.shared", cfg.model.shared,
@@ -367,15 +370,16 @@ def from_dict(data: dict) -> TrainConfig:
 
 # What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
 # were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
-RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.normalize_reward",
-                "collector.frames_per_batch", "model.")
+RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.running_obs_norm",
+                "env.normalize_reward", "collector.frames_per_batch", "model.")
 
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
-    ``env.num_envs``, ``env.normalize_obs``, ``env.normalize_reward``, ``collector.frames_per_batch`` or any
-    ``model.*`` key, or a ``collector.total_frames`` below the ``frames`` the checkpoint has already trained
-    (equal: the run just ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
+    ``env.num_envs``, ``env.normalize_obs``, ``env.running_obs_norm``, ``env.normalize_reward``,
+    ``collector.frames_per_batch`` or any ``model.*`` key, or a ``collector.total_frames`` below the
+    ``frames`` the checkpoint has already trained (equal: the run just ends). Raises :class:`ConfigError`
+    naming the keys with their saved and new values."""
     changed = [k for k in config_differences(saved, new)
                if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]
     if changed:

@@ -27,6 +27,7 @@ from pg_torchrl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, save_check
 from pg_torchrl.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.envs import VectorGymEnv, fit_obs_norm, make_env
 from pg_torchrl.models import make_actor, make_actor_critic, orthogonal_init_, reset_exploration_noise
+from pg_torchrl.obs_norm import RunningObsNorm
 from pg_torchrl.reward_norm import RewardNormalization
 from pg_torchrl.shaping import PotentialShaping, make_potential
 from pg_torchrl.updates import NonFiniteLossError, linear_schedule
@@ -119,6 +120,8 @@ class Trainer:
             self._lock()
         self.eval_seed = cfg.seed + 10_000
         self.obs_norm = fit_obs_norm(cfg.env.id, seed=cfg.seed) if cfg.env.normalize_obs else None
+        if cfg.env.running_obs_norm:  # updated by the training env's steps; evaluation reads the same, frozen
+            self.obs_norm = RunningObsNorm.for_env(cfg.env.id)
         shaping = None
         if cfg.env.shaping != "none":  # the training reward only; evaluation reports the true return
             shaping = PotentialShaping(make_potential(cfg.env.shaping, cfg.env.shaping_scale), gamma=cfg.estimator.gamma)
@@ -131,7 +134,8 @@ class Trainer:
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
                             reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
                             device=cfg.device, clip_actions=clip)
-        self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
+        self.eval_obs_norm = None if self.obs_norm is None else \
+            self.obs_norm.frozen() if isinstance(self.obs_norm, RunningObsNorm) else self.obs_norm.clone()
         self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device,
                                  clip_actions=clip)
         net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,

@@ -1,0 +1,111 @@
+"""Running observation normalization (the observation half of Stable-Baselines3's ``VecNormalize``) as a
+TorchRL ``Transform``.
+
+Over every observation the training env returns from a step it keeps the running per-coordinate mean and
+variance (Chan et al.'s parallel update, as SB3's ``RunningMeanStd``; the count starts at ε_count = 1e-4 with
+mean 0 and variance 1), and it hands the policy and the critic
+
+    (1) μ ← μ + δ·n/(N+n),   δ = x̄ − μ                       (x̄, s²: mean and variance of the n new rows)
+    (2) σ² ← (σ²·N + s²·n + δ²·N·n/(N+n)) / (N+n),   N ← N + n
+    (3) õ = clip((o − μ) / √(σ² + ε), −c, c)                  (ε = 1e-8, c = 10: SB3's defaults)
+
+Eqs. (1)–(2) run on the training env's steps only (``update=True``), before eq. (3) normalizes them; a reset
+observation is normalized but not counted. That differs from SB3 in two small ways: SB3 counts the first
+observation after each reset and not the terminal one; here the terminal observation of an episode is
+counted and the reset one is not. (Counting in ``_step`` only keeps exact resume exact: the resumed run's
+first reset returns the saved observation, which the uninterrupted run never counted twice.)
+
+The evaluation env gets :meth:`RunningObsNorm.frozen`: a second transform over the *same* statistics
+tensors that never updates them — at every evaluation it normalizes with the training statistics of that
+moment, as RL Zoo's evaluation syncs ``obs_rms`` from the training env. The statistics are buffers: they
+travel in the transform's ``state_dict``, hence in the checkpoint (loading copies in place, so the frozen
+twin follows).
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Transform
+
+__all__ = ["RunningObsNorm"]
+
+
+class RunningObsNorm(Transform):
+    """Normalize ``"observation"`` by its running mean and std (eqs. 1–3), clipped to ``±clip``.
+
+    Args:
+        shape: the shape of one observation (e.g. ``(11,)`` for Hopper).
+        clip: ``c`` (default 10, SB3's ``clip_obs``).
+        epsilon: ``ε`` (default 1e-8, SB3's).
+        update: whether steps update the statistics (the training env: True; see :meth:`frozen`).
+        in_keys: the observation keys normalized (default ``["observation"]``).
+    """
+
+    def __init__(self, shape, *, clip: float = 10.0, epsilon: float = 1e-8, update: bool = True,
+                 in_keys=("observation",)):
+        super().__init__(in_keys=list(in_keys), out_keys=list(in_keys))
+        if not clip > 0 or not epsilon > 0:
+            raise ValueError(f"clip and epsilon must be > 0, got {clip} and {epsilon}")
+        self.clip, self.epsilon, self.update_stats = float(clip), float(epsilon), bool(update)
+        shape = torch.Size(shape)
+        # float64 statistics, as SB3's RunningMeanStd; the count starts at 1e-4 as SB3's does
+        self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
+        self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64))
+
+    @classmethod
+    def for_env(cls, env_id: str, **kwargs) -> RunningObsNorm:
+        """One for the observation space of gymnasium's ``env_id``."""
+        import gymnasium as gym
+
+        env = gym.make(env_id)
+        shape = env.observation_space.shape
+        env.close()
+        return cls(shape, **kwargs)
+
+    def frozen(self) -> RunningObsNorm:
+        """A transform for another env (evaluation) that normalizes with these very statistics tensors and
+        never updates them."""
+        twin = RunningObsNorm(self.mean.shape, clip=self.clip, epsilon=self.epsilon, update=False,
+                              in_keys=self.in_keys)
+        twin.mean, twin.var, twin.count = self.mean, self.var, self.count  # shared, not copied
+        return twin
+
+    @torch.no_grad()
+    def update(self, obs: torch.Tensor) -> None:
+        """Eqs. (1)–(2): merge the rows of ``obs`` (``[..., *shape]``) into (mean, var, count)."""
+        x = obs.reshape(-1, *self.mean.shape).to(torch.float64)
+        batch_mean, batch_var, n = x.mean(0), x.var(0, correction=0), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        m2 = self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total
+        self.mean.copy_(self.mean + delta * n / total)  # eq. (1)
+        self.var.copy_(m2 / total)  # eq. (2)
+        self.count.copy_(total)
+
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        """Eq. (3), in the observation's dtype."""
+        out = (obs.to(torch.float64) - self.mean) / (self.var + self.epsilon).sqrt()
+        return out.clamp(-self.clip, self.clip).to(obs.dtype)
+
+    def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.normalize(obs)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for key in self.in_keys:
+            obs = next_tensordict.get(key)
+            if self.update_stats:
+                self.update(obs)
+            next_tensordict.set(key, self.normalize(obs))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        for key in self.in_keys:  # normalized, not counted (see the module docstring)
+            tensordict_reset.set(key, self.normalize(tensordict_reset.get(key)))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        for key in self.in_keys:  # normalized values leave the env's box: unbounded, same shape and dtype
+            spec = observation_spec[key]
+            observation_spec[key] = Unbounded(shape=spec.shape, dtype=spec.dtype, device=spec.device)
+        return observation_spec

@@ -1,0 +1,142 @@
+"""RunningObsNorm against a direct computation and against SB3's VecNormalize(norm_obs=True, norm_reward=False)
+on the same observation stream; in the trainer: updated by the training env only, evaluation reads the same
+statistics frozen, the config keys, and exact resume with the statistics in the checkpoint."""
+import os
+import signal
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from test_resume import CONFIGS, QUIET, same_logs, same_run
+
+from pg_torchrl.config import ConfigError, check_resume, load_config
+from pg_torchrl.obs_norm import RunningObsNorm
+from pg_torchrl.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
+
+B, T, D = 3, 40, 4
+
+
+def stream(seed=0):
+    rng = np.random.default_rng(seed)  # coordinates of very different location and scale
+    return rng.normal([5.0, -3.0, 0.0, 100.0], [0.5, 2.0, 10.0, 30.0], size=(T + 1, B, D)).astype(np.float32)
+
+
+def step(norm, obs_t):
+    nxt = TensorDict({"observation": torch.from_numpy(obs_t)}, [B])
+    return norm._step(TensorDict({}, [B]), nxt)["observation"].double().numpy()
+
+
+def test_equals_a_direct_computation_and_a_reset_is_normalized_not_counted():
+    obs, clip = stream(), 2.0
+    norm = RunningObsNorm((D,), clip=clip)
+    got = np.stack([step(norm, obs[t]) for t in range(T)])
+    expected, n0 = [], 1e-4
+    for t in range(T):  # every row seen so far, pooled with the prior (mean 0, variance 1, weight 1e-4)
+        x = obs[: t + 1].reshape(-1, D).astype(np.float64)
+        n = len(x)
+        mean = n * x.mean(0) / (n + n0)
+        var = (n0 * 1.0 + n * x.var(0) + x.mean(0) ** 2 * n0 * n / (n + n0)) / (n + n0)
+        expected.append(np.clip((obs[t] - mean) / np.sqrt(var + 1e-8), -clip, clip))
+    np.testing.assert_allclose(got, np.stack(expected), rtol=1e-5, atol=1e-5)
+    assert (np.abs(got) == clip).any() and (np.abs(got) < clip).any()  # the clip is exercised, not everywhere
+    count, mean = float(norm.count), norm.mean.clone()
+    reset = norm._reset(TensorDict({}, [B]), TensorDict({"observation": torch.from_numpy(obs[T])}, [B]))
+    assert float(norm.count) == count and torch.equal(norm.mean, mean)  # not counted
+    by_hand = np.clip((obs[T] - mean.numpy()) / np.sqrt(norm.var.numpy() + 1e-8), -clip, clip)
+    np.testing.assert_allclose(reset["observation"].numpy(), by_hand, rtol=1e-5, atol=1e-5)
+
+
+def test_equals_sb3_vecnormalize_on_the_same_stream():
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    obs = stream(1)
+
+    class Scripted(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (D,), dtype=np.float32)
+        action_space = gym.spaces.Discrete(2)
+
+        def __init__(self, i):
+            self.i, self.t = i, 0
+
+        def reset(self, *, seed=None, options=None):
+            self.t = 0
+            return obs[0, self.i], {}
+
+        def step(self, action):
+            self.t += 1
+            return obs[self.t, self.i], 0.0, False, False, {}
+
+    venv = VecNormalize(DummyVecEnv([lambda i=i: Scripted(i) for i in range(B)]), norm_obs=True, norm_reward=False)
+    theirs = [venv.reset()] + [venv.step(np.zeros(B, dtype=np.int64))[0] for _ in range(T)]
+    ours_norm = RunningObsNorm((D,))
+    ours_norm.update(torch.from_numpy(obs[0]))  # SB3 counts the reset observation; the transform's reset does not
+    ours = [ours_norm.normalize(torch.from_numpy(obs[0])).double().numpy()] + [step(ours_norm, obs[t]) for t in
+                                                                              range(1, T + 1)]
+    np.testing.assert_allclose(np.stack(ours), np.stack(theirs), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ours_norm.var.numpy(), venv.obs_rms.var, rtol=1e-6)  # SB3: float32 batch moments
+    assert float(ours_norm.count) == pytest.approx(venv.obs_rms.count, rel=1e-12)
+
+
+def test_the_frozen_twin_reads_the_same_statistics_and_never_updates_them():
+    obs = stream(2)
+    norm = RunningObsNorm((D,))
+    twin = norm.frozen()
+    step(twin, obs[0])
+    assert float(norm.count) == pytest.approx(1e-4)  # the twin never counts
+    step(norm, obs[1])
+    np.testing.assert_array_equal(step(twin, obs[2]), norm.normalize(torch.from_numpy(obs[2])).numpy())
+    norm.load_state_dict({"mean": torch.zeros(D, dtype=torch.float64), "var": torch.full((D,), 4.0, dtype=torch.float64),
+                          "count": torch.tensor(7.0, dtype=torch.float64)})
+    assert torch.equal(twin.var, torch.full((D,), 4.0, dtype=torch.float64))  # loading is in place: still shared
+
+
+def test_config_keys():
+    with pytest.raises(ConfigError, match=r"env\.running_obs_norm=True: expected false when env\.normalize_obs"):
+        load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=true", "env.running_obs_norm=true"])
+    saved = load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.running_obs_norm=true"])
+    new = load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false"])
+    with pytest.raises(ConfigError, match=r"resume cannot change env\.running_obs_norm \(True in the checkpoint"):
+        check_resume(saved, new, 0)
+
+
+def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
+    cfg = load_config(CONFIGS / "ppo_pendulum.yaml", [
+        "env.normalize_obs=false", "env.running_obs_norm=true", "collector.frames_per_batch=512",
+        "collector.total_frames=1024", "optim.num_minibatches=4", "optim.epochs=1", *QUIET,
+        f"logger.run_dir={tmp_path}", "logger.name=a"])
+    trainer = Trainer(cfg)
+    assert isinstance(trainer.obs_norm, RunningObsNorm) and trainer.eval_obs_norm.mean is trainer.obs_norm.mean
+    trainer.train()  # evaluations ran (eval.interval=2 and at the end) without counting
+    assert float(trainer.obs_norm.count) == pytest.approx(1024 + 1e-4)  # the training steps only
+    state = trainer.state_dict()
+    torch.testing.assert_close(state["obs_norm"]["var"], trainer.obs_norm.var, rtol=0, atol=0)
+    again, _ = trainer_from_checkpoint(tmp_path / "a" / "checkpoint.pt")  # evaluate: the statistics come back
+    torch.testing.assert_close(again.eval_obs_norm.mean, trainer.obs_norm.mean, rtol=0, atol=0)
+
+
+def test_resume_is_exact_with_running_observation_normalization(tmp_path):
+    common = ["env.normalize_obs=false", "env.running_obs_norm=true", "env.normalize_reward=true",
+              "collector.frames_per_batch=1024", "collector.total_frames=4096", "optim.num_minibatches=8",
+              "optim.epochs=2", *QUIET, f"logger.run_dir={tmp_path}"]
+    whole = Trainer(load_config(CONFIGS / "ppo_pendulum.yaml", [*common, "logger.name=whole"]))
+    whole.train()
+    cut = Trainer(load_config(CONFIGS / "ppo_pendulum.yaml", [*common, "logger.name=cut"]))
+    original = cut.update.step
+
+    def stop(batch, index):
+        if index == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(batch, index)
+
+    cut.update.step = stop
+    with pytest.raises(TrainingInterrupted):
+        cut.train()
+    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+    assert 0 < float(resumed.obs_norm.count) < 4096
+    resumed.train()
+    same_run(whole.state_dict(), resumed.state_dict())
+    same_logs(tmp_path / "whole", tmp_path / "cut")
+    torch.testing.assert_close(resumed.obs_norm.var, whole.obs_norm.var, rtol=0, atol=0)
