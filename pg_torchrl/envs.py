@@ -74,6 +74,37 @@ def _safe_unpickle(data: bytes):
     return _AllowList(io.BytesIO(data)).load()
 
 
+def _physics_state(envs: list) -> bytes | None:
+    """MuJoCo envs pickle as their constructor arguments (gymnasium's ``EzPickle``), not their simulation: per
+    sub-env, the integration state (``mj_getState(mjSTATE_INTEGRATION)``: time, qpos, qvel, act, warm start,
+    controls, ...) and the env's generator, pickled; None when no sub-env is a MuJoCo env."""
+    states = []
+    for env in envs:
+        u = env.unwrapped
+        if not type(getattr(u, "data", None)).__module__.startswith("mujoco"):
+            states.append(None)
+            continue
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        vec = np.empty(mujoco.mj_stateSize(u.model, spec))
+        mujoco.mj_getState(u.model, u.data, vec, spec)
+        states.append((vec, u.np_random))
+    return pickle.dumps(states) if any(x is not None for x in states) else None
+
+
+def _set_physics_state(envs: list, data: bytes) -> None:
+    """Put :func:`_physics_state`'s saved simulations and generators back into freshly unpickled envs."""
+    import mujoco
+
+    for env, saved in zip(envs, _safe_unpickle(data)):
+        if saved is not None:
+            u, (vec, rng) = env.unwrapped, saved
+            mujoco.mj_setState(u.model, u.data, vec, mujoco.mjtState.mjSTATE_INTEGRATION)
+            mujoco.mj_forward(u.model, u.data)
+            u._np_random = rng
+
+
 def check_env_id(env_id: str) -> None:
     """Raise a ValueError naming ``env_id`` if gymnasium does not know it."""
     if env_id not in gym.registry:
@@ -248,7 +279,8 @@ class VectorGymEnv(EnvBase):
 
     def run_state(self) -> dict:
         """What the envs' future depends on, between two steps: the gymnasium envs pickled (their physical
-        state, step counters and generators: gymnasium's classic-control envs pickle), the running episode
+        state, step counters and generators: gymnasium's classic-control envs pickle; MuJoCo envs do not, so their
+        simulations and generators are saved beside them: :func:`_physics_state`), the running episode
         returns and lengths, and the current observation. Tensors, ints and ``bytes`` only (a
         ``torch.load(weights_only=True)`` checkpoint can hold it)."""
         if self._last_obs is None:
@@ -256,6 +288,7 @@ class VectorGymEnv(EnvBase):
         envs = getattr(self.vec_env, "envs", None)  # SyncVectorEnv: its sub-envs (it holds a local function)
         return {
             "envs": pickle.dumps(self.vec_env if envs is None else envs),
+            "physics": None if envs is None else _physics_state(envs),  # MuJoCo: the simulations themselves
             "return": torch.from_numpy(self._return.copy()),
             "length": torch.from_numpy(self._length.copy()),
             "observation": torch.from_numpy(np.array(self._last_obs, copy=True)),
@@ -274,6 +307,8 @@ class VectorGymEnv(EnvBase):
             if not isinstance(envs, list) or len(envs) != len(self.vec_env.envs):
                 raise ValueError(f"the saved envs do not match this env ({len(self.vec_env.envs)} sub-envs)")
             self.vec_env.envs = envs
+            if state.get("physics") is not None:
+                _set_physics_state(envs, state["physics"])
         else:
             if type(envs) is not type(self.vec_env) or envs.num_envs != self.vec_env.num_envs:
                 raise ValueError(f"the saved envs ({type(envs).__name__}) do not match this env")

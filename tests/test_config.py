@@ -1,7 +1,9 @@
 """Every config in configs/ loads; bad keys, types and values fail naming them."""
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
+from omegaconf import OmegaConf
 
 from pg_torchrl.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
 
@@ -15,6 +17,8 @@ def test_there_are_configs():
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
 def test_every_config_loads(path):
+    if "mujoco" in gym.spec(OmegaConf.load(path).env.id).entry_point:  # Hopper-v5, ...: the mujoco extra
+        pytest.importorskip("mujoco")
     cfg = load_config(path)
     assert isinstance(cfg, TrainConfig)
     assert from_dict(to_dict(cfg)) == cfg

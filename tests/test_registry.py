@@ -33,7 +33,8 @@ def test_every_algorithm_has_a_config_section_where_it_has_one_and_a_config_file
     for name, entry in ALGORITHMS.items():
         if entry.section is not None:
             assert isinstance(getattr(cfg, name), entry.section)
-        assert any(load_config(p).algorithm == name for p in CONFIGS.glob(f"{name}_*.yaml")), name
+        # sorted: the classic-control configs come first (the MuJoCo ones need the mujoco extra)
+        assert any(load_config(p).algorithm == name for p in sorted(CONFIGS.glob(f"{name}_*.yaml"))), name
 
 
 def test_defaults_come_from_the_signatures():

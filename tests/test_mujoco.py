@@ -1,0 +1,110 @@
+"""MuJoCo (the ``mujoco`` extra; skipped without it): Hopper-v5, HalfCheetah-v5 and Walker2d-v5 through our
+``make_env`` step exactly as gymnasium's own env on the same seed and actions, and every MuJoCo config trains
+a few hundred steps through the Trainer (and one through the CLI) with running observation normalization."""
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco")
+
+from pg_torchrl import cli
+from pg_torchrl.config import load_config
+from pg_torchrl.envs import make_env
+from pg_torchrl.trainer import Trainer
+
+CONFIGS = Path(__file__).parent.parent / "configs"
+ENVS = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d"}
+TINY = {  # a few hundred steps: one or two batches, few epochs, one evaluation episode at the end
+    "ppo": ["collector.frames_per_batch=256", "collector.total_frames=512", "optim.epochs=1",
+            "optim.num_minibatches=4"],
+    "trpo": ["collector.frames_per_batch=256", "collector.total_frames=512", "optim.epochs=1",
+             "optim.num_minibatches=2"],
+    "a2c": ["collector.total_frames=300"],
+}
+QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0", "eval.interval=0",
+         "eval.episodes=1"]
+
+
+@pytest.mark.parametrize("env_id", list(ENVS))
+def test_make_env_steps_as_gymnasium_does(env_id):
+    """obs, reward, terminated, truncated for 200 steps (episodes ended by termination are reset on both sides
+    and compared too); our observations are float32 copies of gymnasium's float64 ones."""
+    seed, rng = 7, np.random.default_rng(0)
+    ours, theirs = make_env(env_id, 1, seed=seed), gym.make(env_id)
+    td = ours.reset()
+    obs, _ = theirs.reset(seed=seed)
+    np.testing.assert_allclose(td["observation"][0].numpy(), obs, rtol=1e-6, atol=1e-6)
+    assert td["observation"].dtype == torch.float32
+    low, high = theirs.action_space.low, theirs.action_space.high
+    resets = 0
+    for _ in range(200):
+        action = rng.uniform(low, high).astype(np.float32)
+        td["action"] = torch.from_numpy(action).reshape(1, -1)
+        td = ours.step(td)
+        obs, reward, terminated, truncated, _ = theirs.step(action)
+        nxt = td["next"]
+        np.testing.assert_allclose(nxt["observation"][0].numpy(), obs, rtol=1e-6, atol=1e-6)
+        assert nxt["reward"].item() == pytest.approx(reward, rel=1e-6, abs=1e-6)
+        assert (nxt["terminated"].item(), nxt["truncated"].item()) == (terminated, truncated)
+        if terminated or truncated:
+            td, resets = ours.reset(), resets + 1
+            obs, _ = theirs.reset()
+            np.testing.assert_allclose(td["observation"][0].numpy(), obs, rtol=1e-6, atol=1e-6)
+        else:
+            td = nxt.clone()
+    assert resets > 0 or env_id == "HalfCheetah-v5"  # Hopper and Walker2d fall under random actions
+
+
+@pytest.mark.parametrize("algorithm", list(TINY))
+@pytest.mark.parametrize("env_id", list(ENVS))
+def test_every_mujoco_config_trains_a_few_hundred_steps(algorithm, env_id, tmp_path):
+    cfg = load_config(CONFIGS / f"{algorithm}_{ENVS[env_id]}.yaml",
+                      [*TINY[algorithm], *QUIET, f"logger.run_dir={tmp_path}", "logger.name=run"])
+    assert cfg.env.running_obs_norm and cfg.env.normalize_reward
+    trainer = Trainer(cfg)
+    summary = trainer.train()
+    assert summary["frames"] == cfg.collector.total_frames and np.isfinite(summary["eval_return"])
+    assert float(trainer.obs_norm.count) == pytest.approx(cfg.collector.total_frames + 1e-4)
+    assert all(torch.isfinite(p).all() for p in trainer.actor.parameters())
+
+
+def test_the_cli_trains_a_mujoco_config(tmp_path):
+    rc = cli.main(["train", str(CONFIGS / "a2c_hopper.yaml"), *TINY["a2c"], *QUIET, "logger.backend=csv",
+                   f"logger.run_dir={tmp_path}", "logger.name=run"])
+    assert rc == 0 and (tmp_path / "run" / "checkpoint.pt").is_file()
+
+
+def test_resume_is_exact_on_mujoco(tmp_path):
+    """The checkpoint holds the simulations (MuJoCo envs pickle as their constructor arguments only), the
+    running observation and reward statistics: stopped after its second batch and resumed, a run ends
+    bit-identical to the same run uninterrupted."""
+    import os
+    import signal
+
+    from test_resume import same_logs, same_run
+
+    from pg_torchrl.trainer import TrainingInterrupted, trainer_from_checkpoint
+
+    common = ["collector.frames_per_batch=128", "collector.total_frames=512", "optim.epochs=1",
+              "optim.num_minibatches=2", "logger.progress=false", "logger.checkpoint_interval=1", "eval.interval=2",
+              "eval.episodes=1", f"logger.run_dir={tmp_path}"]
+    whole = Trainer(load_config(CONFIGS / "ppo_hopper.yaml", [*common, "logger.name=whole"]))
+    whole.train()
+    cut = Trainer(load_config(CONFIGS / "ppo_hopper.yaml", [*common, "logger.name=cut"]))
+    original = cut.update.step
+
+    def stop(batch, index):
+        if index == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(batch, index)
+
+    cut.update.step = stop
+    with pytest.raises(TrainingInterrupted):
+        cut.train()
+    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+    resumed.train()
+    same_run(whole.state_dict(), resumed.state_dict())
+    same_logs(tmp_path / "whole", tmp_path / "cut")
