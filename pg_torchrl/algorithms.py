@@ -48,6 +48,11 @@ class TRPOConfig:
 
 
 @dataclass
+class A2CConfig:
+    anneal_lr: bool = False  # learning rates × (1 − frames / total_frames) (RL Zoo's lin_<lr>)
+
+
+@dataclass
 class PPOConfig:
     clip_epsilon: float = default_of(PPOClipLoss, "clip_epsilon")  # ε of the clipped surrogate
     clip_value: Optional[float] = default_of(PPOClipLoss, "clip_value")  # ε_V of the clipped value loss
@@ -120,13 +125,18 @@ def remaining_budget(cfg) -> Callable[[int], float]:
     return linear_schedule(cfg.collector.frames_per_batch, cfg.collector.total_frames)
 
 
-def _score_function_update(loss, cfg, remaining) -> ScoreFunctionUpdate:
+def _score_function_update(loss, cfg, remaining, lr_schedule=None) -> ScoreFunctionUpdate:
     actor, critic = loss.actor_network, loss.critic_network
     return ScoreFunctionUpdate(
         loss, make_optimizer(cfg, network_groups(cfg, actor, critic)), epochs=cfg.optim.epochs,
         num_minibatches=cfg.optim.num_minibatches, max_grad_norm=cfg.optim.max_grad_norm,
         episodes=FinishedEpisodes() if critic is None else None,  # critic-free: finished episodes only
+        lr_schedule=lr_schedule,
     )
+
+
+def _a2c_update(loss, cfg, remaining) -> ScoreFunctionUpdate:
+    return _score_function_update(loss, cfg, remaining, lr_schedule=remaining if cfg.a2c.anneal_lr else None)
 
 
 def _trpo_update(loss, cfg, remaining) -> TRPOUpdate:
@@ -197,7 +207,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         summary="REINFORCE (optional learned baseline): the score-function gradient"),
     "a2c": Algorithm(
         loss=lambda actor, critic, cfg: A2CLoss(actor, critic, **loss_kwargs(cfg)),
-        update=_score_function_update, summary="advantage actor-critic, n-step advantages"),
+        update=_a2c_update, section=A2CConfig, summary="advantage actor-critic, n-step advantages"),
     "trpo": Algorithm(
         loss=lambda actor, critic, cfg: TRPOLoss(actor, critic, **loss_kwargs(cfg)),
         update=_trpo_update, section=TRPOConfig, check=_check_trpo,

@@ -109,3 +109,26 @@ def test_gradient_step_defaults_to_the_optimizers_parameters():
     norm = gradient_step(TensorDict({"loss_objective": (3 * p).sum() + (4 * q).sum()}, []), opt)
     assert norm == pytest.approx((2 * 9 + 2 * 16) ** 0.5)
     torch.testing.assert_close(p.data, torch.full((2,), -2.0))
+
+
+def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
+    """a2c.anneal_lr: the ``i``-th batch steps with lr₀ · (1 − (i + 1)·frames_per_batch / total) (SB3's
+    progress_remaining after the rollout), both groups; off: constant."""
+    from pg_torchrl.config import load_config
+    from pg_torchrl.trainer import Trainer
+
+    common = ["logger.backend=none", "logger.progress=false", "collector.total_frames=200", "eval.episodes=1"]
+    seen = []
+    for anneal in (True, False):
+        t = Trainer(load_config("configs/a2c_cartpole.yaml", [*common, f"a2c.anneal_lr={anneal}"]),
+                    run_dir=tmp_path / str(anneal))
+        step = t.update.step
+        groups = t.update.optimizer.param_groups
+        t.update.step = lambda b, i, step=step, a=anneal, g=groups: (seen.append((a, [x["lr"] for x in g])),
+                                                                      step(b, i))[1]
+        t.train()
+    lr0 = 7e-4
+    annealed = [lrs for a, lrs in seen if a]
+    assert [round(lrs[0] / lr0, 6) for lrs in annealed] == [0.8, 0.6, 0.4, 0.2, 0.0]
+    assert all(lrs[0] == lrs[1] for lrs in annealed)
+    assert all(lrs == [lr0, lr0] for a, lrs in seen if not a)

@@ -1,6 +1,8 @@
 """What every update rule shares: the checked gradient step, and the base with its counter and state."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
@@ -50,17 +52,26 @@ class Update:
     come from ``estimator``, by default the loss's value estimator (set it first with
     ``loss.make_value_estimator(...)``). ``updates`` counts the batches it has been called on (the
     iteration that errors name, and what schedules read); ``state_dict()`` / ``load_state_dict()`` hold it
-    with the optimizer state, so a resumed run continues.
+    with the optimizer state, so a resumed run continues. ``lr_schedule``: ``i ↦ factor`` on every parameter
+    group's initial learning rate for the ``i``-th batch (0-based), as ``torch.optim.lr_scheduler.LambdaLR``;
+    e.g. :func:`~pg_torchrl.updates.linear_schedule`. None: constant.
     """
 
-    def __init__(self, loss: LossModule, optimizer: torch.optim.Optimizer, estimator=None):
+    def __init__(self, loss: LossModule, optimizer: torch.optim.Optimizer, estimator=None,
+                 lr_schedule: Callable[[int], float] | None = None):
         self.loss, self.optimizer = loss, optimizer
         self.estimator = estimator if estimator is not None else loss.value_estimator
         self.params = [p for group in optimizer.param_groups for p in group["params"]]  # clipped together
         self._loss_params = list(loss.parameters())  # checked finite after each update
+        self.lr_schedule = lr_schedule
+        self.initial_lrs = [group["lr"] for group in optimizer.param_groups]
         self.updates = 0
 
     def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+        if self.lr_schedule is not None:  # lr_i = lr_0 · schedule(i)
+            factor = self.lr_schedule(self.updates)
+            for group, lr in zip(self.optimizer.param_groups, self.initial_lrs):
+                group["lr"] = lr * factor
         logs = self.step(batch, self.updates)
         self._check_parameters(self.updates)
         self.updates += 1

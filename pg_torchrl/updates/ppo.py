@@ -74,22 +74,17 @@ class PPOUpdate(Update):
         kl_stop_factor: float = 1.5, lr_schedule: Schedule | None = None,
         clip_epsilon: float | Schedule | None = None, recompute_advantage: bool = False, estimator=None,
     ):
-        super().__init__(loss, optimizer, estimator)
+        super().__init__(loss, optimizer, estimator, lr_schedule)
         if target_kl is not None and not target_kl > 0:
             raise ValueError(f"target_kl must be > 0 or None, got {target_kl}")
         self.epochs, self.num_minibatches, self.max_grad_norm = epochs, num_minibatches, max_grad_norm
         self.target_kl, self.kl_stop_factor = target_kl, kl_stop_factor
-        self.lr_schedule, self.clip_epsilon = lr_schedule, clip_epsilon
+        self.clip_epsilon = clip_epsilon
         self.recompute_advantage = recompute_advantage
-        self.initial_lrs = [group["lr"] for group in optimizer.param_groups]
         self.minibatches = Minibatches(epochs=1 if recompute_advantage else epochs, num_minibatches=num_minibatches)
 
     def _schedule(self, index: int) -> None:
-        """Set lr and ε for the ``index``-th batch."""
-        if self.lr_schedule is not None:
-            factor = self.lr_schedule(index)
-            for group, lr in zip(self.optimizer.param_groups, self.initial_lrs):
-                group["lr"] = lr * factor
+        """Set ε for the ``index``-th batch (the base class sets the lr)."""
         if self.clip_epsilon is not None:
             eps = self.clip_epsilon(index) if callable(self.clip_epsilon) else self.clip_epsilon
             self.loss.clip_epsilon = max(float(eps), 1e-8)

@@ -1,6 +1,8 @@
 """REINFORCE and A2C: estimate once, then gradient steps on the score-function loss."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
@@ -29,6 +31,8 @@ class ScoreFunctionUpdate(Update):
             applied here, once). None (default): every transition is used (with a critic the estimator
             bootstraps at the cuts).
         estimator: overrides the loss's value estimator.
+        lr_schedule: ``i ↦ factor`` on the initial learning rates for the ``i``-th batch (see
+            :class:`~pg_torchrl.updates.common.Update`). None (default): constant.
 
     Returns (logged): ``train/transitions``, ``train/grad_norm`` of the last step, and the loss terms and
     diagnostics of the last minibatch as ``train/<name>``.
@@ -42,8 +46,9 @@ class ScoreFunctionUpdate(Update):
     def __init__(
         self, loss: LossModule, optimizer: torch.optim.Optimizer, *, epochs: int = 1, num_minibatches: int = 1,
         max_grad_norm: float | None = None, episodes: FinishedEpisodes | None = None, estimator=None,
+        lr_schedule: Callable[[int], float] | None = None,
     ):
-        super().__init__(loss, optimizer, estimator)
+        super().__init__(loss, optimizer, estimator, lr_schedule)
         self.max_grad_norm = max_grad_norm
         self.episodes = episodes
         self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
