@@ -1,6 +1,7 @@
 # A2C on CartPole-v1 with Stable-Baselines3's A2C settings (RL Zoo: 8 envs, ent_coef 0; SB3 defaults:
 # n_steps 5, RMSprop lr 7e-4 alpha 0.99 eps 1e-5, vf_coef 0.5, max_grad_norm 0.5, separate 64×64 tanh nets).
-# One collector batch = 8 envs × 5 steps = one n-step rollout segment; advantages Rₜ⁽⁵⁾ − V(sₜ).
+# One collector batch = 8 envs × 5 steps = one n-step rollout segment; advantages Rₜ⁽⁵⁾ − V(sₜ). Orthogonal
+# init as SB3 (gain √2 hidden, 0.01 policy output, 1 value output).
 algorithm: a2c
 seed: 0
 env:
@@ -19,6 +20,7 @@ model:
   activation: tanh
   critic: true
   shared: false
+  init: orthogonal
 loss:
   entropy_coeff: 0.0
   critic_coeff: 0.5

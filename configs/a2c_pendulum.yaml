@@ -1,7 +1,9 @@
-# A2C on Pendulum-v1 (continuous torque), after RL Zoo's A2C Pendulum settings where they map onto ours:
-# 8 envs, 8-step rollouts, γ 0.9, RMSprop 7e-4, vf_coef 0.4, max_grad_norm 0.5, observation normalization,
-# log-std initialized at −2, return-based reward normalization (VecNormalize's, clip 10). (The Zoo also uses
-# gSDE; we do not.) Seed 0, 1M steps: final eval −1705.4 without reward normalization, −148.8 with it.
+# A2C on Pendulum-v1 at RL Zoo's settings (rl-baselines3-zoo hyperparams/a2c.yml, Pendulum-v1): 8 envs × 8
+# steps, γ 0.9, GAE λ 0.9, RMSprop 7e-4, vf_coef 0.4, max_grad_norm 0.5, no advantage normalization, gSDE
+# (new noise once per rollout), log_std_init −2, PyTorch's init (ortho_init=False), VecNormalize (here:
+# observation normalization and return-based reward normalization, clip 10), 1e6 steps; a Normal policy whose
+# actions reach the env clipped, the learning rate annealed linearly (lin_7e-4). Not matched: VecNormalize keeps
+# running observation statistics where env.normalize_obs fits them once.
 algorithm: a2c
 seed: 0
 env:
@@ -13,15 +15,15 @@ collector:
   frames_per_batch: 64
   total_frames: 1000000
 estimator:
-  name: n_step
-  n: 8
-  windows: rollout
+  name: gae
   gamma: 0.9
+  lmbda: 0.9
 model:
   hidden_sizes: [64, 64]
   activation: tanh
   critic: true
-  continuous_distribution: tanh_normal
+  continuous_distribution: normal_clipped
+  exploration: gsde
   init_log_std: -2.0
 loss:
   entropy_coeff: 0.0
@@ -33,6 +35,8 @@ optim:
   critic_lr: 7.0e-4
   eps: 1.0e-5
   max_grad_norm: 0.5
+a2c:
+  anneal_lr: true
 eval:
   interval: 1000
   episodes: 10

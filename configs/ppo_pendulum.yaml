@@ -1,17 +1,15 @@
-# PPO-clip on Pendulum-v1 after RL Zoo's settings (hyperparams/ppo.yml, Pendulum-v1: 4 envs, n_steps 1024,
-# gamma 0.9, gae_lambda 0.95, n_epochs 10, batch 64, lr 1e-3, clip 0.2, ent 0) without its gSDE exploration:
-# a TanhNormal policy with a state-independent log-std instead, and observation normalization.
-# Measured (seed 0, evaluation every 20k steps): −1016, −388, −180, −221, −283, −175, −118, −115, −249, −156
-# over the 200k steps — the −200 threshold first at 61k, and not held steadily (RL Zoo's gSDE is absent).
+# PPO-clip on Pendulum-v1 at RL Zoo's settings (rl-baselines3-zoo hyperparams/ppo.yml, Pendulum-v1): 4 envs ×
+# 1024 steps, γ 0.9, GAE λ 0.95, 10 epochs of 64-sample minibatches, Adam 1e-3, clip 0.2, ent 0, 1e5 steps,
+# gSDE resampled every 4 steps; SB3's defaults otherwise (64×64 tanh, orthogonal init, vf_coef 0.5,
+# max_grad_norm 0.5, log_std_init 0, Adam ε 1e-5, a Normal policy whose actions reach the env clipped).
 algorithm: ppo
 seed: 0
 env:
   id: Pendulum-v1
   num_envs: 4
-  normalize_obs: true
 collector:
   frames_per_batch: 4096
-  total_frames: 200704
+  total_frames: 102400
 estimator:
   name: gae
   gamma: 0.9
@@ -20,8 +18,10 @@ model:
   hidden_sizes: [64, 64]
   activation: tanh
   critic: true
-  continuous_distribution: tanh_normal
-  init_log_std: -0.5
+  continuous_distribution: normal_clipped
+  exploration: gsde
+  sde_sample_freq: 4
+  init_log_std: 0.0
   init: orthogonal
 loss:
   entropy_coeff: 0.0

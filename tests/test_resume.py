@@ -226,11 +226,12 @@ def resumed_batch(trainer):
 
 @pytest.mark.parametrize("config,frames,stop_after,extra", [
     ("trpo_mountaincar.yaml", 6144, 1, []),  # potential-based shaping and observation normalization
-    ("ppo_pendulum.yaml", 12288, 1, []),  # continuous actions, GAE, minibatches through the ReplayBuffer
+    ("ppo_pendulum.yaml", 12288, 1, []),  # gSDE's held noise, clipped box actions, minibatches (ReplayBuffer)
     ("a2c_mountaincar_continuous.yaml", 2000, 2, []),  # RMSprop, clipped box actions
     ("reinforce_mountaincar_continuous.yaml", 6144, 1, []),  # carried unfinished episodes
     ("ppo_kl_cartpole.yaml", 1536, 2, []),  # adaptive β
     ("a2c_pendulum.yaml", 1280, 7, ["env.normalize_reward=true"]),  # reward normalization's running statistics
+    ("ppo_pendulum.yaml", 12288, 1, ["model.exploration=gaussian", "model.continuous_distribution=tanh_normal"]),
 ])
 def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, extra, tmp_path):
     common = [f"collector.total_frames={frames}", *QUIET, f"logger.run_dir={tmp_path}", *extra]

@@ -1,0 +1,45 @@
+# A2C on MountainCar-v0 at RL Zoo's settings (rl-baselines3-zoo hyperparams/a2c.yml, MountainCar-v0): 16 envs,
+# ent 0, VecNormalize (here: observation normalization and return-based reward normalization, clip 10), 1e6
+# steps; SB3's A2C defaults otherwise (5-step rollouts with n-step returns inside each, γ 0.99, RMSprop 7e-4
+# α 0.99 ε 1e-5, vf_coef 0.5, max_grad_norm 0.5, 64×64 tanh, orthogonal init). Unshaped rewards: the shaped
+# configs/a2c_mountaincar.yaml is tutorial 3's. Not matched: VecNormalize keeps running observation
+# statistics where env.normalize_obs fits them once on random-policy steps.
+algorithm: a2c
+seed: 0
+env:
+  id: MountainCar-v0
+  num_envs: 16
+  normalize_obs: true
+  normalize_reward: true
+collector:
+  frames_per_batch: 80
+  total_frames: 1000000
+estimator:
+  name: n_step
+  n: 5
+  windows: rollout
+  gamma: 0.99
+model:
+  hidden_sizes: [64, 64]
+  activation: tanh
+  critic: true
+  init: orthogonal
+loss:
+  entropy_coeff: 0.0
+  critic_coeff: 0.5
+  loss_critic_type: l2
+  normalize_advantage: false
+optim:
+  name: rmsprop
+  lr: 7.0e-4
+  critic_lr: 7.0e-4
+  eps: 1.0e-5
+  rmsprop_alpha: 0.99
+  max_grad_norm: 0.5
+eval:
+  interval: 250
+  episodes: 10
+logger:
+  backend: csv
+  log_interval: 25  # short batches: one logger write per 25 updates
+  checkpoint_interval: 500
