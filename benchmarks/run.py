@@ -5,6 +5,9 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
     python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (~100 min on 2 cores);
                                                       # rewrites docs/benchmarks.md's table and its curves
     python -m benchmarks.run --suite full --cells ppo/CartPole-v1 a2c/MountainCar-v0 --seeds 0 1
+    python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO, A2C × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
+                                                      # extra), 3 seeds, RL Zoo's 1M budgets; ours and the peer side by
+                                                      # side, one core each
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
@@ -14,19 +17,27 @@ stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation,
 peers), into the suite's block of ``--update-doc`` (``docs/benchmarks.md``), and learning
 curves with the seed spread to ``--plots``.
 
+``--jobs 2`` runs the runs of one (cell, seed) — ours and its peer — at the same time, each subprocess pinned to
+its own core (``os.sched_setaffinity``) with one torch / BLAS thread, so both see one core as in a one-at-a-time
+run and the wall time halves; ``--resume`` keeps the saved runs as usual. The MuJoCo cells also show RL Zoo's
+published score for the (algorithm, env) (``ZOO_SCORES``: rl-baselines3-zoo ``benchmark.md``, one trained
+agent, the -v3 env) as a reference row; their thresholds (Hopper 1000, HalfCheetah 1500, Walker2d 1000) are
+our own picks, the final return is what they are judged by.
+
 Settings: ours are the configs named per cell (``configs/``); the peers use RL Zoo's published
 hyperparameters for that (algorithm, env) (rl-baselines3-zoo ``hyperparams/{ppo,a2c,trpo}.yml``), with
-VecNormalize where RL Zoo sets ``normalize``; RL Zoo's gSDE entries (Pendulum, MountainCarContinuous) run
-with gSDE on the SB3 side, which pg_torchrl does not have. REINFORCE has no SB3 peer. Where our config does
-the peer's computation (``Cell.same_settings``: PPO and A2C on CartPole) frames/s compares like with like;
-elsewhere it compares two tuned setups. Every table row names its env implementation: ours steps
-gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a ``SyncVectorEnv``
+VecNormalize where RL Zoo sets ``normalize`` (the γ of its return: the algorithm's, as RL Zoo passes it); RL
+Zoo's gSDE entries (Pendulum, MountainCarContinuous) run with gSDE on the SB3 side. REINFORCE has no SB3 peer.
+Where our config does the peer's computation (``Cell.same_settings``: PPO and A2C on CartPole) frames/s
+compares like with like; elsewhere it compares two tuned setups. Every table row names its env implementation:
+ours steps gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a ``SyncVectorEnv``
 otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of ``GymEnv``.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -44,6 +55,8 @@ from pg_torchrl.algorithms import ALGORITHMS
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
+# MuJoCo: our own picks, a gait that gets somewhere (no published source; the final return is the measure there)
+THRESHOLDS.update({"Hopper-v5": 1000.0, "HalfCheetah-v5": 1500.0, "Walker2d-v5": 1000.0})
 
 
 @dataclass(frozen=True)
@@ -66,6 +79,11 @@ def lin(x: float) -> dict:
     return {"linear": x}
 
 
+# RL Zoo's policy_kwargs of its tuned PPO MuJoCo entries (Hopper-v4, HalfCheetah-v4)
+_ZOO_256 = {"log_std_init": -2, "ortho_init": False, "activation_fn": torch.nn.ReLU,
+            "net_arch": {"pi": [256, 256], "vf": [256, 256]}}
+
+
 CELLS = [
     Cell("ppo", "CartPole-v1", "ppo_cartpole.yaml", 5120, {"quick": 20480, "full": 100096},
          dict(n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
@@ -79,9 +97,9 @@ CELLS = [
     Cell("ppo_kl", "CartPole-v1", "ppo_kl_cartpole.yaml", 5120, {"quick": 20480, "full": 100096}),
     Cell("ppo", "MountainCar-v0", "ppo_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
          dict(normalize=True, n_envs=16, n_steps=16, gae_lambda=0.98, gamma=0.99, n_epochs=4, ent_coef=0.0)),
-    Cell("a2c", "MountainCar-v0", "a2c_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
+    Cell("a2c", "MountainCar-v0", "a2c_mountaincar_rlzoo.yaml", 10240, {"quick": 10240, "full": 1003520},
          dict(normalize=True, n_envs=16, ent_coef=0.0)),
-    Cell("trpo", "MountainCar-v0", "trpo_mountaincar.yaml", 10240, {"quick": 10240, "full": 100352},
+    Cell("trpo", "MountainCar-v0", "trpo_mountaincar_rlzoo.yaml", 10240, {"quick": 10240, "full": 100352},
          dict(normalize=True, n_envs=2, n_steps=1024, n_critic_updates=20)),
     Cell("reinforce", "MountainCar-v0", "reinforce_mountaincar.yaml", 10240, {"quick": 10240, "full": 307200}),
     Cell("ppo", "Pendulum-v1", "ppo_pendulum.yaml", 20480, {"quick": 20480, "full": 102400},
@@ -89,7 +107,7 @@ CELLS = [
               clip_range=0.2, use_sde=True, sde_sample_freq=4)),
     Cell("a2c", "Pendulum-v1", "a2c_pendulum.yaml", 20480, {"quick": 20480, "full": 1003520},
          dict(normalize=True, n_envs=8, ent_coef=0.0, max_grad_norm=0.5, n_steps=8, gae_lambda=0.9, vf_coef=0.4,
-              gamma=0.99, use_rms_prop=True, normalize_advantage=False, learning_rate=lin(7e-4), use_sde=True,
+              gamma=0.9, use_rms_prop=True, normalize_advantage=False, learning_rate=lin(7e-4), use_sde=True,
               policy_kwargs=dict(log_std_init=-2, ortho_init=False))),
     Cell("trpo", "Pendulum-v1", "trpo_pendulum.yaml", 20480, {"quick": 20480, "full": 102400},
          dict(n_envs=2, n_steps=1024, gamma=0.9, n_critic_updates=15, use_sde=True, sde_sample_freq=4)),
@@ -105,13 +123,41 @@ CELLS = [
          "full": 53248}, dict(normalize=True, n_envs=2, use_sde=True, sde_sample_freq=4)),
     Cell("reinforce", "MountainCarContinuous-v0", "reinforce_mountaincar_continuous.yaml", 10240,
          {"quick": 10240, "full": 102400}),
+    # MuJoCo (the mujoco extra), rl-baselines3-zoo @ 22e3ff2 hyperparams/{ppo,trpo,a2c}.yml, the -v4 entries
+    *[Cell("ppo", f"{env}-v5", f"ppo_{env.lower()}.yaml", 51200, {"mujoco": 1000448},
+           dict(normalize=True, n_envs=1, n_steps=512, **zoo)) for env, zoo in (
+        ("Hopper", dict(batch_size=32, gamma=0.999, learning_rate=9.80828e-05, ent_coef=0.00229519, clip_range=0.2,
+                        n_epochs=5, gae_lambda=0.99, max_grad_norm=0.7, vf_coef=0.835671, policy_kwargs=_ZOO_256)),
+        ("HalfCheetah", dict(batch_size=64, gamma=0.98, learning_rate=2.0633e-05, ent_coef=0.000401762,
+                             clip_range=0.1, n_epochs=20, gae_lambda=0.92, max_grad_norm=0.8, vf_coef=0.58096,
+                             policy_kwargs=_ZOO_256)),
+        ("Walker2d", dict(batch_size=32, gamma=0.99, learning_rate=5.05041e-05, ent_coef=0.000585045, clip_range=0.1,
+                          n_epochs=20, gae_lambda=0.95, max_grad_norm=1.0, vf_coef=0.871923)))],
+    *[Cell("trpo", f"{env}-v5", f"trpo_{env.lower()}.yaml", 51200, {"mujoco": 1001472},
+           dict(normalize=True, n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95,
+                sub_sampling_factor=1, cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
+                **({"target_kl": 0.04} if env == "HalfCheetah" else {})))
+      for env in ("Hopper", "HalfCheetah", "Walker2d")],
+    *[Cell("a2c", f"{env}-v5", f"a2c_{env.lower()}.yaml", 51200, {"mujoco": 1000000}, dict(normalize=True, n_envs=1))
+      for env in ("Hopper", "HalfCheetah", "Walker2d")],
 ]
 CELLS_BY_NAME = {c.name: c for c in CELLS}
 _unknown = [c.name for c in CELLS if c.algorithm not in ALGORITHMS]
 assert not _unknown, f"cells of algorithms the registry does not have: {_unknown}"
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
-    "full": dict(cells=[c.name for c in CELLS], seeds=[0, 1, 2]),
+    "full": dict(cells=[c.name for c in CELLS if "full" in c.frames], seeds=[0, 1, 2]),
+    "mujoco": dict(cells=[c.name for c in CELLS if "mujoco" in c.frames], seeds=[0, 1, 2]),  # the mujoco extra
+}
+# RL Zoo's published scores (rl-baselines3-zoo @ 22e3ff2, benchmark.md, last changed in 61a0d13: one trained agent
+# per row, its deterministic policy over ~150k steps): (mean, std over episodes, the env version it was trained on)
+ZOO_SCORES = {
+    "ppo/Hopper-v5": (2410.435, 10.026, "Hopper-v3"), "ppo/HalfCheetah-v5": (5819.099, 663.530, "HalfCheetah-v3"),
+    "ppo/Walker2d-v5": (3478.798, 821.708, "Walker2d-v3"),
+    "trpo/Hopper-v5": (3618.386, 356.768, "Hopper-v3"), "trpo/HalfCheetah-v5": (1785.476, 68.672, "HalfCheetah-v3"),
+    "trpo/Walker2d-v5": (4933.148, 1452.538, "Walker2d-v3"),
+    "a2c/Hopper-v5": (733.454, 376.574, "Hopper-v3"), "a2c/HalfCheetah-v5": (3041.174, 157.265, "HalfCheetah-v3"),
+    "a2c/Walker2d-v5": (581.835, 127.597, "Walker2d-v3"),
 }
 
 
@@ -178,8 +224,8 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
         Algo = PPO if cell.algorithm == "ppo" else A2C
     env = make_vec_env(cell.env_id, n_envs=n_envs, seed=seed)
     eval_env = make_vec_env(cell.env_id, n_envs=1, seed=seed + 10_000)
-    if normalize:
-        env = VecNormalize(env)
+    if normalize:  # RL Zoo passes the algorithm's γ to VecNormalize's return (exp_manager.py)
+        env = VecNormalize(env, gamma=kwargs.get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
     model = Algo("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
 
@@ -257,6 +303,8 @@ def _peak_mb() -> float:
 def _job(spec: str) -> None:
     """Child process: run one (cell, implementation, seed) and print its Result as the last line."""
     job = json.loads(spec)
+    if job.get("cpu") is not None:  # --jobs > 1: one core each, so that side-by-side runs do not share one
+        os.sched_setaffinity(0, {job["cpu"]})
     torch.set_num_threads(1)
     cell = next(c for c in CELLS if c.name == job["cell"])
     result = RUNNERS[job["runner"]](cell, job["frames"], job["seed"])
@@ -264,13 +312,38 @@ def _job(spec: str) -> None:
 
 
 def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
-    spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed})
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT, capture_output=True,
-                          text=True)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    if proc.returncode != 0 or not lines:
-        raise RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
-    return Result(**json.loads(lines[-1][len("RESULT "):]))
+    (result,) = _spawn_side_by_side(cell, [runner], frames, seed, jobs=1)
+    if isinstance(result, RuntimeError):
+        raise result
+    return result
+
+
+def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, *, jobs: int) -> list:
+    """Run ``runners`` on (cell, seed), ``jobs`` subprocesses at a time, each pinned to its own core when
+    ``jobs > 1`` (``os.sched_setaffinity`` in the child, 1 torch thread, 1 BLAS thread). Returns a Result or
+    a RuntimeError per runner, in order."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if jobs > len(cpus):
+        raise SystemExit(f"--jobs {jobs}: only {len(cpus)} CPU(s) available to this process")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    out = []
+    for start in range(0, len(runners), jobs):
+        procs = []
+        for k, runner in enumerate(runners[start:start + jobs]):
+            spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed,
+                               "cpu": cpus[k] if jobs > 1 else None})
+            procs.append((runner, subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT,
+                                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                                   env=env)))
+        for runner, proc in procs:
+            stdout, stderr = proc.communicate()
+            lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
+            if proc.returncode != 0 or not lines:
+                out.append(RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n"
+                                        f"{stderr[-3000:]}"))
+            else:
+                out.append(Result(**json.loads(lines[-1][len("RESULT "):])))
+    return out
 
 
 def _save(path: Path, results: list[Result]) -> None:
@@ -303,6 +376,10 @@ def markdown(results: list[Result], suite: str) -> str:
             f"{_fmt(statistics.median(r.update_ms_per_batch for r in rows), '{:.1f}')} | "
             f"{_fmt(steps)} ({len(reached)}/{len(rows)}) | {_fmt(secs, '{:.1f}')} | "
             f"{statistics.median(r.peak_rss_mb for r in rows):.0f} |")
+        if cell in ZOO_SCORES and impl == [i for c, i in keys if c == cell][-1]:
+            mean, std, version = ZOO_SCORES[cell]
+            out.append(f"| {algo} | {env_id} | RL Zoo, published ({version}; one agent, std over episodes) | – | "
+                       f"{mean:.1f} ± {std:.1f} | 1M | – | – | – | – | – | – |")
     seeds = sorted({r.seed for r in results})
     out.append(f"\n(suite `{suite}`, seeds {seeds}; medians of the steps/seconds to the threshold count an "
                "unreached seed as infinitely many (– when that median is infinite); std over seeds with ddof = 0.)")
@@ -350,8 +427,9 @@ def ratios(results: list[Result]) -> str:
             n_o = sum(r.steps_to_threshold is not None for r in ours)
             n_p = sum(r.steps_to_threshold is not None for r in theirs)
             fo, fp = np.mean([r.final_mean for r in ours]), np.mean([r.final_mean for r in theirs])
+            zoo = f" (RL Zoo published: {ZOO_SCORES[cell][0]:.1f})" if cell in ZOO_SCORES else ""
             out.append(f"| {cell} | {peer} | {ratio:.2f}×{verdict} | {_fmt(so)} ({n_o}/{len(ours)}) vs {_fmt(sp)} "
-                       f"({n_p}/{len(theirs)}){steps_verdict} | {fo:.1f} vs {fp:.1f} |")
+                       f"({n_p}/{len(theirs)}){steps_verdict} | {fo:.1f} vs {fp:.1f}{zoo} |")
     return "\n".join(out)
 
 
@@ -386,8 +464,8 @@ def plot(results: list[Result], path: Path) -> Path | None:
 
 
 def publishes(args) -> bool:
-    """``--suite full`` with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
-    return args.suite == "full" and not (args.cells or args.seeds or args.frames)
+    """``--suite full`` (or ``mujoco``) with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
+    return args.suite in ("full", "mujoco") and not (args.cells or args.seeds or args.frames)
 
 
 def main(argv=None):
@@ -405,6 +483,8 @@ def main(argv=None):
     parser.add_argument("--from-json", type=Path, help="only render the table and curves of saved results")
     parser.add_argument("--resume", action="store_true",
                         help="keep the runs already saved in the JSON file and run only the missing ones")
+    parser.add_argument("--jobs", type=int, default=1, choices=[1, 2],
+                        help="2: ours and the peer of the same (cell, seed) side by side, one core each")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.job:
@@ -425,6 +505,10 @@ def main(argv=None):
     if unknown:
         raise SystemExit(f"unknown cells {unknown}; known: {[c.name for c in CELLS]}")
     cells = [c for c in CELLS if c.name in names]
+    unbudgeted = [c.name for c in cells if args.suite not in c.frames]
+    if unbudgeted and not args.frames:
+        raise SystemExit(f"cells {unbudgeted} have no --suite {args.suite} budget (they have "
+                         f"{sorted({k for c in cells for k in c.frames})}): pass --frames or another --suite")
     seeds = args.seeds or suite["seeds"]
     out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
     if publishes(args):  # the whole full suite regenerates the published table and curves
@@ -443,20 +527,21 @@ def main(argv=None):
             runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in args.peers else []) + \
                       (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in args.peers else [])
             frames = args.frames or cell.frames[args.suite]
-            for runner in runners:  # interleaved within each seed
-                if (cell.name, implementation(cell, runner), seed, frames) in done:
-                    continue
-                try:
-                    r = _spawn(cell, runner, frames, seed)
-                except RuntimeError as err:  # keep going; the run stays missing for --resume
-                    failures.append(str(err))
-                    print(f"FAILED: {err}", file=sys.stderr, flush=True)
+            todo = [runner for runner in runners  # interleaved within each seed (side by side with --jobs 2)
+                    if (cell.name, implementation(cell, runner), seed, frames) not in done]
+            for r in _spawn_side_by_side(cell, todo, frames, seed, jobs=args.jobs) if todo else ():
+                if isinstance(r, RuntimeError):  # keep going; the run stays missing for --resume
+                    failures.append(str(r))
+                    print(f"FAILED: {r}", file=sys.stderr, flush=True)
                     continue
                 results.append(r)
                 print(f"[{time.perf_counter() - start:6.0f} s] {cell.name} {r.implementation} seed {seed}: "
                       f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
                       f"{_fmt(r.steps_to_threshold)}", flush=True)
-                _save(out_json, results)
+            if args.jobs > 1 and len(todo) > 1:
+                cores = ", ".join(map(str, sorted(os.sched_getaffinity(0))[:args.jobs]))
+                print(f"  {cell.name} seed {seed}: {len(todo)} runs side by side (cores {cores})", flush=True)
+            _save(out_json, results)
     table = markdown(results, args.suite) + "\n\n" + ratios(results)
     print("\n" + table)
     if args.markdown:

@@ -2,6 +2,7 @@
 installed), writes its JSON and prints the RL-Zoo-style table."""
 import importlib.util
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -35,6 +36,21 @@ def test_harness_with_the_sb3_peer(tmp_path):
     assert [r["implementation"] for r in results] == ["pg_torchrl", "Stable-Baselines3 2.9"]
     assert all(r["frames"] == 10000 and len(r["curve"]) == 1 for r in results)
     assert "| a2c | CartPole-v1 | Stable-Baselines3 2.9 | DummyVecEnv |" in stdout
+
+
+@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None, reason="bench extra not installed")
+def test_jobs_2_runs_ours_and_the_peer_side_by_side(tmp_path):
+    stdout, results = harness(tmp_path, "--suite", "quick", "--cells", "a2c/CartPole-v1", "--frames", "2000",
+                              "--peers", "sb3", "--jobs", "2")
+    assert [r["implementation"] for r in results] == ["pg_torchrl", "Stable-Baselines3 2.9"]  # in runner order
+    assert all(r["frames"] == 2000 and r["fps"] > 0 for r in results)
+    assert re.search(r"a2c/CartPole-v1 seed 0: 2 runs side by side \(cores \d+, \d+\)", stdout)
+
+
+def test_a_cell_without_the_suites_budget_is_refused(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--suite", "full", "--cells", "ppo/Hopper-v5",
+                           "--json", str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "have no --suite full budget" in proc.stderr
 
 
 def test_resume_keeps_saved_runs_and_fills_in_the_missing_ones(tmp_path):
@@ -87,7 +103,10 @@ def test_every_budget_is_whole_batches_on_both_sides():
     from pg_torchrl.config import load_config
 
     sb3_default_n_steps = {"ppo": 2048, "a2c": 5, "trpo": 2048}
+    mujoco = importlib.util.find_spec("mujoco") is not None
     for cell in CELLS:
+        if "mujoco" in cell.frames and not mujoco:  # their configs name MuJoCo envs: the mujoco extra
+            continue
         fpb = load_config(ROOT / "configs" / cell.config).collector.frames_per_batch
         assert cell.eval_every % fpb == 0, cell.name
         rollout = None if cell.sb3 is None else \
