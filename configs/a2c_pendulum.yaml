@@ -1,15 +1,14 @@
 # A2C on Pendulum-v1 at RL Zoo's settings (rl-baselines3-zoo hyperparams/a2c.yml, Pendulum-v1): 8 envs × 8
 # steps, γ 0.9, GAE λ 0.9, RMSprop 7e-4, vf_coef 0.4, max_grad_norm 0.5, no advantage normalization, gSDE
-# (new noise once per rollout), log_std_init −2, PyTorch's init (ortho_init=False), VecNormalize (here:
-# observation normalization and return-based reward normalization, clip 10), 1e6 steps; a Normal policy whose
-# actions reach the env clipped, the learning rate annealed linearly (lin_7e-4). Not matched: VecNormalize keeps
-# running observation statistics where env.normalize_obs fits them once.
+# (new noise once per rollout), log_std_init −2, PyTorch's init (ortho_init=False), VecNormalize (running
+# observation and return-based reward normalization, clip 10), 1e6 steps; a Normal policy whose
+# actions reach the env clipped, the learning rate annealed linearly (lin_7e-4).
 algorithm: a2c
 seed: 0
 env:
   id: Pendulum-v1
   num_envs: 8
-  normalize_obs: true
+  running_obs_norm: true
   normalize_reward: true
 collector:
   frames_per_batch: 64
