@@ -183,15 +183,16 @@ def _first(curve, threshold):
     return next(((s, t) for s, m, t in curve if m >= threshold), (None, None))
 
 
-def run_ours(cell: Cell, frames: int, seed: int) -> Result:
+def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = ()) -> Result:
+    """Our config of ``cell`` (with ``overrides``, e.g. an ablation's) for ``frames`` steps at ``seed``."""
     from pg_torchrl.config import load_config
     from pg_torchrl.trainer import Trainer
 
     path = ROOT / "configs" / cell.config
-    fpb = load_config(path).collector.frames_per_batch
+    fpb = load_config(path, list(overrides)).collector.frames_per_batch
     cfg = load_config(path, [
-        "logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0", "eval.episodes=10",
-        f"collector.total_frames={frames}", f"seed={seed}", f"eval.interval={cell.eval_every // fpb}"])
+        *overrides, "logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0",
+        "eval.episodes=10", f"collector.total_frames={frames}", f"seed={seed}", f"eval.interval={cell.eval_every // fpb}"])
     trainer = Trainer(cfg, run_dir=tempfile.mkdtemp())
     s = trainer.train()
     h = trainer.history

@@ -153,3 +153,18 @@ def test_only_the_whole_full_suite_publishes_to_the_docs():
     assert not publishes(args("quick", None, None, None))
     assert not publishes(args("full", ["ppo/CartPole-v1"], None, None))
     assert not publishes(args("full", None, [0], None)) and not publishes(args("full", None, None, 1000))
+
+
+def test_ablation_runs_both_arms_on_the_same_seeds_and_resumes(tmp_path):
+    out = tmp_path / "ablation.json"
+    cmd = [sys.executable, "-m", "benchmarks.ablate", "reinforce/CartPole-v1", "--without", "optim.lr=1e-4",
+           "--seeds", "0", "--frames", "8000", "--json", str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    saved = json.loads(out.read_text())
+    assert [(r["arm"], r["seed"]) for r in saved] == [("with", 0), ("without", 0)]
+    assert saved[0]["result"]["final_mean"] != saved[1]["result"]["final_mean"]  # the override took effect
+    assert "| without: `optim.lr=1e-4` | [0] |" in proc.stdout
+    again = subprocess.run([*cmd, "--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "seed 0 with" not in again.stdout  # nothing rerun
+    assert json.loads(out.read_text()) == saved
