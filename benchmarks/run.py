@@ -39,6 +39,7 @@ import argparse
 import json
 import os
 import resource
+import signal
 import statistics
 import subprocess
 import sys
@@ -336,14 +337,20 @@ def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, 
             procs.append((runner, subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT,
                                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                                    env=env)))
-        for runner, proc in procs:
-            stdout, stderr = proc.communicate()
-            lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
-            if proc.returncode != 0 or not lines:
-                out.append(RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n"
-                                        f"{stderr[-3000:]}"))
-            else:
-                out.append(Result(**json.loads(lines[-1][len("RESULT "):])))
+        try:
+            for runner, proc in procs:
+                stdout, stderr = proc.communicate()
+                lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
+                if proc.returncode != 0 or not lines:
+                    out.append(RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n"
+                                            f"{stderr[-3000:]}"))
+                else:
+                    out.append(Result(**json.loads(lines[-1][len("RESULT "):])))
+        finally:  # interrupted (Ctrl-C, SIGTERM): no run outlives the harness
+            for _, proc in procs:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
     return out
 
 
@@ -488,6 +495,8 @@ def main(argv=None):
                         help="2: ours and the peer of the same (cell, seed) side by side, one core each")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C: the running subprocesses are killed, the saved runs stay for --resume
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     if args.job:
         return _job(args.job)
     if args.from_json:

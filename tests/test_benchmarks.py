@@ -168,3 +168,40 @@ def test_ablation_runs_both_arms_on_the_same_seeds_and_resumes(tmp_path):
     again = subprocess.run([*cmd, "--resume"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "seed 0 with" not in again.stdout  # nothing rerun
     assert json.loads(out.read_text()) == saved
+
+
+def test_a_terminated_harness_leaves_no_run_behind(tmp_path):
+    import os
+    import signal
+    import time
+
+    def children(pid):
+        kids = []
+        for entry in filter(str.isdigit, os.listdir("/proc")):
+            try:
+                with open(f"/proc/{entry}/stat") as f, open(f"/proc/{entry}/cmdline") as g:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid and "--job" in g.read():  # a run
+                        kids.append(int(entry))
+            except OSError:  # gone meanwhile
+                pass
+        return kids
+
+    cmd = [sys.executable, "-m", "benchmarks.run", "--json", str(tmp_path / "r.json"), "--suite", "quick",
+           "--cells", "reinforce/CartPole-v1", "--frames", "2000000"]
+    harness = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (kids := children(harness.pid)) and time.time() < deadline:
+        time.sleep(0.2)
+    assert kids, "the harness never started a run"
+    time.sleep(8)  # the run is past its imports (and their warnings), training silently
+    harness.send_signal(signal.SIGTERM)
+    assert harness.wait(timeout=60) != 0
+    time.sleep(0.5)
+    alive = []
+    for k in kids:
+        try:
+            with open(f"/proc/{k}/stat") as f:
+                alive += [k] if f.read().rsplit(")", 1)[1].split()[0] != "Z" else []
+        except OSError:
+            pass
+    assert not alive, f"runs left behind: {alive}"
