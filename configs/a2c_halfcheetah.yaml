@@ -4,6 +4,8 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
+# Left different (small): our obs statistics count every step's observation, the terminal one included,
+# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
 # RL Zoo's MuJoCo A2C entries set only normalize and n_timesteps 1e6; the rest is SB3's A2C defaults:
 # n_envs 1 (RL Zoo's default), n_steps 5 -> collector.frames_per_batch 5 and the n-step estimator with
 # n 5 over rollout windows (gae_lambda 1.0 over a 5-step rollout is exactly that); gamma 0.99;
@@ -11,7 +13,7 @@
 # ent_coef 0; max_grad_norm 0.5; normalize_advantage false; policy: SB3's defaults (Tanh, [64, 64] separate,
 # orthogonal init, log_std_init 0).
 # n_timesteps 1e6 -> 1000000 (200000 updates of 5 steps).
-# Not mapped: nothing known.
+# Not mapped otherwise: nothing known.
 algorithm: a2c
 seed: 0
 env:

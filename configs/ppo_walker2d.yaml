@@ -4,6 +4,8 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
+# Left different (small): our obs statistics count every step's observation, the terminal one included,
+# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
 # RL Zoo -> ours: n_envs 1, n_steps 512 -> collector.frames_per_batch 512; batch_size 32 ->
 # optim.num_minibatches 16; n_epochs 20 -> optim.epochs; gamma 0.99; gae_lambda 0.95 -> estimator.lmbda;
 # learning_rate 5.05041e-5 (constant) -> optim.lr and optim.critic_lr (SB3: one Adam, eps 1e-5, over both
@@ -13,7 +15,7 @@
 # no policy_kwargs: SB3's defaults, log_std_init 0, ortho_init True (-> model.init: orthogonal), Tanh,
 # net_arch [64, 64] separate for pi and vf.
 # n_timesteps 1e6 -> 1000448 (whole batches of 512; SB3 also finishes its last rollout there).
-# Not mapped: nothing known; SB3's value loss is F.mse_loss (our l2, a mean over the minibatch).
+# Not mapped otherwise: nothing known (SB3's value loss is F.mse_loss: our l2, a mean over the minibatch).
 algorithm: ppo
 seed: 0
 env:

@@ -4,6 +4,8 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
+# Left different (small): our obs statistics count every step's observation, the terminal one included,
+# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
 # RL Zoo's MuJoCo TRPO entries inherit its pybullet defaults: n_envs 2, n_steps 1024 ->
 # collector.frames_per_batch 2048; gamma 0.99; gae_lambda 0.95; cg_max_steps 25 -> trpo.cg_iterations;
 # cg_damping 0.1 -> trpo.damping; sub_sampling_factor 1 -> trpo.fisher_subsample;
@@ -14,7 +16,7 @@
 # max_backtracks; normalize_advantage true (whole batch); policy: SB3's defaults (Tanh, [64, 64] separate,
 # orthogonal init, log_std_init 0).
 # n_timesteps 1e6 -> 1001472 (whole batches of 2048; sb3-contrib also finishes its last rollout there).
-# Not mapped: nothing known (sb3-contrib's CG residual tolerance is 1e-10; ours trpo.cg_residual_tol).
+# Not mapped otherwise: nothing known (the CG residual tolerance is 1e-10 on both sides).
 algorithm: trpo
 seed: 0
 env:
