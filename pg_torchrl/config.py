@@ -29,6 +29,7 @@ __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "vali
            "config_differences", "check_resume"]
 
 LOGGERS = ("csv", "tensorboard", "none")
+COLLECTOR_BACKENDS = ("local", "ray")
 
 
 class ConfigError(ValueError):
@@ -49,8 +50,15 @@ class EnvConfig:
 
 @dataclass
 class CollectorConfig:
-    frames_per_batch: int = 4000  # env steps per iteration, over all envs
+    frames_per_batch: int = 4000  # env steps per iteration, over all envs of all workers
     total_frames: int = 200_000  # training budget in env steps
+    # worker processes, each stepping its own env.num_envs envs (1: the envs run in this process, fastest for
+    # small envs); > 1: TorchRL's MultiSyncCollector (backend local) or RayCollector (backend ray)
+    num_workers: int = 1
+    sync: bool = True  # workers collect in lockstep with the updates (on-policy); false (async) is refused
+    backend: str = "local"  # local (this machine) | ray (TorchRL's RayCollector; the ray extra)
+    ray_address: Optional[str] = None  # backend ray: an existing cluster (e.g. "auto", "ray://head:10001");
+    # null: the run starts a local Ray and shuts it down at the end
 
 
 @dataclass
@@ -223,6 +231,7 @@ def validate(cfg: TrainConfig) -> None:
         ("eval.episodes", cfg.eval.episodes),
         ("num_threads", cfg.num_threads),
         ("logger.log_interval", cfg.logger.log_interval),
+        ("collector.num_workers", cfg.collector.num_workers),
     ]:
         _require(value >= 1, key, value, "an integer >= 1")
     for key, value in [("eval.interval", cfg.eval.interval), ("logger.checkpoint_interval", cfg.logger.checkpoint_interval)]:
@@ -236,6 +245,7 @@ def validate(cfg: TrainConfig) -> None:
              "a list of positive layer widths")
     _require(cfg.collector.frames_per_batch % cfg.env.num_envs == 0, "collector.frames_per_batch",
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
+    _check_collector(cfg)
     # load_config and apply_overrides round it up; a TrainConfig built in code must be whole batches
     _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
@@ -264,6 +274,28 @@ def validate(cfg: TrainConfig) -> None:
     _require(not ESTIMATORS[cfg.estimator.name].needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
     _check_env(cfg.env.id)
+
+
+def _check_collector(cfg: TrainConfig) -> None:
+    """``collector.*``: the workers, the backend and what they can serve."""
+    c = cfg.collector
+    _require(c.backend in COLLECTOR_BACKENDS, "collector.backend", c.backend, f"one of {COLLECTOR_BACKENDS}")
+    _require(c.sync, "collector.sync", c.sync,
+             "true: the updates are on-policy, and an asynchronous collector hands them batches from older "
+             "policies, one worker at a time (which also breaks the per-env carry of critic-free returns)")
+    _require(c.ray_address is None or c.backend == "ray", "collector.ray_address", c.ray_address,
+             "null unless collector.backend is 'ray'")
+    if c.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("collector.backend='ray' needs the ray package: "
+                              "pip install -c constraints.txt -e '.[ray]'") from None
+    if c.num_workers > 1 or c.backend == "ray":
+        envs = c.num_workers * cfg.env.num_envs
+        _require(c.frames_per_batch % envs == 0, "collector.frames_per_batch", c.frames_per_batch,
+                 f"a multiple of collector.num_workers × env.num_envs = {c.num_workers} × {cfg.env.num_envs} "
+                 f"(each worker collects an equal share of every batch)")
 
 
 def _floats(obj, prefix: str = ""):
@@ -351,13 +383,13 @@ def from_dict(data: dict) -> TrainConfig:
 # What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
 # were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
 RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.normalize_reward",
-                "collector.frames_per_batch", "model.")
+                "collector.frames_per_batch", "collector.num_workers", "model.")
 
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
-    ``env.num_envs``, ``env.normalize_obs``, ``env.normalize_reward``, ``collector.frames_per_batch`` or any
-    ``model.*`` key, or a ``collector.total_frames`` below the ``frames`` the checkpoint has already trained
+    ``env.num_envs``, ``env.normalize_obs``, ``env.normalize_reward``, ``collector.frames_per_batch``,
+    ``collector.num_workers`` or any ``model.*`` key, or a ``collector.total_frames`` below the ``frames`` the checkpoint has already trained
     (equal: the run just ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
     changed = [k for k in config_differences(saved, new)
                if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]

@@ -14,11 +14,16 @@ whatever the reward's scale and the horizon, and leaves the reward's sign and ze
 is subtracted). γ is the estimator's. Evaluation never sees it (the true return is what it reports), and
 ``"episode_reward"`` stays the true, unscaled return. The statistics are buffers: they travel in the
 transform's ``state_dict``, hence in the checkpoint, and a resumed run continues them exactly.
+
+When the envs run in worker processes, the statistics would live (and be lost) there: the trainer then
+applies the same transform to each collected batch in the training process instead
+(:meth:`RewardNormalization.apply_to_batch`, step by step along time), which gives the rewards the
+transform gives inside one env of all the workers' envs together.
 """
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import Transform
 
 __all__ = ["RewardNormalization"]
@@ -72,6 +77,21 @@ class RewardNormalization(Transform):
         done = next_tensordict.get(self.done_key).reshape(-1)
         self.returns.masked_fill_(done, 0.0)  # eq. (4)
         return next_tensordict
+
+    def apply_to_batch(self, batch: TensorDictBase) -> TensorDictBase:
+        """Eqs. (1)–(4) on a collected batch ``[B, T]`` (B = the ``num_envs`` it was built for), time step by
+        time step, in place on ``("next", reward_key)``: the same rewards and statistics as the transform
+        inside the env that collected it. Usable as a collector's ``postproc``."""
+        if batch.batch_dims != 2:
+            raise ValueError(f"apply_to_batch expects a [B, T] batch, got batch_size={list(batch.batch_size)}")
+        key = ("next", self.reward_key)
+        reward, done = batch.get(key), batch.get(("next", self.done_key))
+        scaled = torch.empty_like(reward)
+        for t in range(batch.shape[1]):
+            step = TensorDict({self.reward_key: reward[:, t], self.done_key: done[:, t]}, batch_size=batch.shape[:1])
+            scaled[:, t] = self._step(None, step).get(self.reward_key)
+        batch.set(key, scaled)
+        return batch
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         return tensordict_reset

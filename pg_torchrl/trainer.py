@@ -7,9 +7,11 @@ becomes an update — comes from the registry (:mod:`pg_torchrl.algorithms`).
 from __future__ import annotations
 
 import fcntl
+import functools
 import math
 import os
 import shutil
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,10 +124,11 @@ class Trainer:
         shaping = None
         if cfg.env.shaping != "none":  # the training reward only; evaluation reports the true return
             shaping = PotentialShaping(make_potential(cfg.env.shaping, cfg.env.shaping_scale), gamma=cfg.estimator.gamma)
+        self.shaping = shaping
         self.reward_norm = None  # the training reward only, as shaping
-        if cfg.env.normalize_reward:
-            self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, num_envs=cfg.env.num_envs,
-                                                   clip=cfg.env.reward_clip)
+        if cfg.env.normalize_reward:  # with worker processes: applied to each batch here (see _make_collector)
+            self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, clip=cfg.env.reward_clip,
+                                                   num_envs=cfg.env.num_envs * cfg.collector.num_workers)
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
                             reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
                             device=cfg.device)
@@ -158,6 +161,8 @@ class Trainer:
         self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
         self.last_checkpoint: tuple[int, Path] | None = None  # (frames, path) of the newest checkpoint on disk
         self._env_restored = False
+        # the envs run in this process (self.env, exact resume) or in workers (self.env only gives the specs)
+        self.in_process = cfg.collector.num_workers == 1 and cfg.collector.backend == "local"
 
     def _claim_run_dir(self, run_dir: str | Path | None, existing_run: bool) -> Path:
         """The run's directory, created. A default name is made unique (``_2``, ``_3``, ... for runs started
@@ -266,7 +271,7 @@ class Trainer:
             "seconds": self.seconds,
             "history": dict(self.history.__dict__),
             "rng": GlobalRNGState().state_dict(),
-            "env": base.run_state() if isinstance(base, VectorGymEnv) and self.frames else None,
+            "env": base.run_state() if isinstance(base, VectorGymEnv) and self.frames and self.in_process else None,
             "schedule": {"start": self.schedule[0], "factor": self.schedule[1],
                          "total_frames": self.cfg.collector.total_frames},
         }
@@ -355,19 +360,12 @@ class Trainer:
             self.update.start()  # the collector resets the envs: carried episodes can never finish
         self._env_restored = False
         rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
-        collector = Collector(
-            self.env,
-            self.actor,
-            frames_per_batch=cfg.collector.frames_per_batch,
-            total_frames=max(remaining, cfg.collector.frames_per_batch),
-            device=cfg.device,
-            auto_register_policy_transforms=False,
-        )
+        collector = self._make_collector(max(remaining, cfg.collector.frames_per_batch))
         GlobalRNGState().load_state_dict(rng)
         # The collector steps the very module we train when it runs in this process on this device: then
         # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
-        # (docs/benchmarks.md, "The fast paths").
-        sync_weights = collector.policy is not self.actor
+        # (docs/benchmarks.md, "The fast paths"). Workers hold their own copy: synced after every update.
+        sync_weights = not self.in_process or collector.policy is not self.actor
         bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
         bar.update(self.frames)
         last_return = float("nan")
@@ -378,7 +376,11 @@ class Trainer:
         # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
         with StopOnSignal() as stop:
             try:
-                for batch in collector if remaining > 0 else ():  # [B, T]
+                for batch in collector if remaining > 0 else ():  # [B, T]; workers: [W·B, T], rows fixed
+                    if batch.batch_dims == 3:  # RayCollector stacks the workers' [B, T] batches
+                        batch = batch.reshape(-1, batch.shape[-1])
+                    if self._batch_reward_norm:
+                        self.reward_norm.apply_to_batch(batch)
                     n = batch.numel()
                     done = batch.get(("next", "done")).squeeze(-1)
                     batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
@@ -434,6 +436,56 @@ class Trainer:
             "learning_curve": str(png),
         }
 
+    def _make_collector(self, total_frames: int):
+        """TorchRL's collector for this run. One worker on this machine: a ``Collector`` over ``self.env`` in
+        this process. More: ``Collector(num_collectors=N, sync=True)`` (a ``MultiSyncCollector``) whose
+        worker processes each build ``env.num_envs`` envs with :func:`~pg_torchrl.envs.make_env`, their
+        batches concatenated along the env dimension (``[N·B, T]``, worker ``i``'s envs always in rows
+        ``i·B … i·B + B − 1``, so per-env carries stay valid); or, with ``collector.backend: ray``,
+        TorchRL's ``RayCollector`` with the same workers as Ray actors. Workers get their weights after every
+        update, their own seeds (TorchRL's ``set_seed`` chain from ``seed``, renewed on resume so that the
+        envs do not replay the run's start) and ignore SIGINT (the training process decides what a Ctrl-C
+        does, and shuts them down)."""
+        cfg, c = self.cfg, self.cfg.collector
+        self._batch_reward_norm = False
+        if self.in_process:
+            return Collector(self.env, self.actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                             device=cfg.device, auto_register_policy_transforms=False)
+        # the envs of a worker: everything of the training env but reward normalization, whose statistics
+        # must stay in this process (the checkpoint holds them): it is applied to each batch here instead
+        make_worker_env = functools.partial(make_env, cfg.env.id, cfg.env.num_envs, obs_norm=self.obs_norm,
+                                            reward_shaping=self.shaping, backend=cfg.env.backend)
+        self._batch_reward_norm = self.reward_norm is not None
+        devices = {"env_device": "cpu", "policy_device": cfg.device, "storing_device": cfg.device}
+        if c.backend == "ray":
+            from torchrl.collectors.distributed import RayCollector
+
+
+            init = {"address": c.ray_address} if c.ray_address else {"num_cpus": max(os.cpu_count() or 1, c.num_workers)}
+            collector = RayCollector(
+                make_worker_env, self.actor, num_collectors=c.num_workers, sync=True,
+                frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                ray_init_config={**_RAY_INIT, **init},
+                remote_configs={"num_cpus": 1},  # Ray's actors are not in this process group: no SIGINT to ignore
+                collector_kwargs={"auto_register_policy_transforms": False},
+                **devices,
+            )
+        else:
+            from torchrl.weight_update import SharedMemWeightSyncScheme
+
+
+            collector = Collector(
+                make_worker_env, self.actor, num_collectors=c.num_workers, sync=True, cat_results=0,
+                use_buffers=True, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                num_threads=cfg.num_threads, init_fn=_ignore_sigint, auto_register_policy_transforms=False,
+                # workers keep a private copy of the weights, replaced by update_policy_weights_() only
+                weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
+                **devices,
+            )
+        seed = cfg.seed if not self.frames else int(np.random.SeedSequence([cfg.seed, self.frames]).generate_state(1)[0])
+        collector.set_seed(seed)
+        return collector
+
     def plot(self) -> Path:
         from pg_torchrl.plotting import plot_history
 
@@ -441,6 +493,15 @@ class Trainer:
         plot_history(self.history, title=f"{self.cfg.algorithm} / {self.cfg.estimator.name} on {self.cfg.env.id}",
                      path=path)
         return path
+
+
+def _ignore_sigint() -> None:
+    """In a collector worker: a Ctrl-C at the terminal reaches the whole process group; the training process
+    alone handles it (finish the iteration, save, then shut the workers down)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+_RAY_INIT = {"ignore_reinit_error": False, "include_dashboard": False, "log_to_driver": False}
 
 
 def _progress(total: int, enabled: bool):

@@ -45,6 +45,21 @@ def test_equals_a_direct_computation():
     assert (np.abs(got) == clip).any()  # the clip is exercised
 
 
+def test_apply_to_batch_equals_the_transform_in_the_env():
+    """The batch form (workers' batches, normalized in the training process) gives the rewards and the
+    statistics of the transform stepping inside the env."""
+    rewards, dones = stream(2)
+    in_env = RewardNormalization(gamma=GAMMA, num_envs=B, clip=2.0)
+    expected = transformed(in_env, rewards, dones)  # [T, B]
+    batch = TensorDict({"next": {"reward": torch.tensor(rewards.T, dtype=torch.float32).unsqueeze(-1),
+                                 "done": torch.tensor(dones.T).unsqueeze(-1)}}, [B, T])
+    on_batch = RewardNormalization(gamma=GAMMA, num_envs=B, clip=2.0)
+    got = on_batch.apply_to_batch(batch)["next", "reward"].squeeze(-1).T.double().numpy()
+    np.testing.assert_array_equal(got, expected)
+    for name, value in in_env.state_dict().items():
+        assert torch.equal(on_batch.state_dict()[name], value), name
+
+
 def test_equals_sb3_vecnormalize_on_the_same_stream():
     pytest.importorskip("stable_baselines3")
     import gymnasium as gym
