@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, sections
-from pg_torchrl.envs import BACKENDS, check_env_id
+from pg_torchrl.envs import BACKENDS, check_env_id, check_envpool_id
 from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, INITS
 from pg_torchrl.objectives.functional import CRITIC_LOSSES
 from pg_torchrl.shaping import POTENTIALS
@@ -40,7 +40,7 @@ class ConfigError(ValueError):
 class EnvConfig:
     id: str = "CartPole-v1"  # gymnasium id
     num_envs: int = 8  # envs stepped together by the collector
-    backend: str = "vector"  # vector (one process, fastest here) | serial | parallel | gym (see envs.make_env)
+    backend: str = "vector"  # vector (one process) | serial | parallel | gym | envpool (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
     shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
     shaping_scale: float = 1.0  # Φ = shaping_scale · potential; γ is the estimator's
@@ -261,6 +261,11 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
              "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
+    if cfg.env.backend == "envpool":
+        try:
+            check_envpool_id(cfg.env.id)
+        except (ImportError, ValueError) as err:
+            raise ConfigError(f"env.backend='envpool' with env.id={cfg.env.id!r}: {err}") from None
     _require(cfg.env.reward_clip > 0, "env.reward_clip", cfg.env.reward_clip, "a value > 0")
     _require(cfg.optim.name in ("adam", "rmsprop"), "optim.name", cfg.optim.name, "'adam' or 'rmsprop'")
     _require(cfg.optim.eps > 0, "optim.eps", cfg.optim.eps, "a value > 0")
