@@ -457,13 +457,17 @@ class Trainer:
                                             reward_shaping=self.shaping, backend=cfg.env.backend)
         self._batch_reward_norm = self.reward_norm is not None
         devices = {"env_device": "cpu", "policy_device": cfg.device, "storing_device": cfg.device}
+        seed = cfg.seed if not self.frames else int(np.random.SeedSequence([cfg.seed, self.frames]).generate_state(1)[0])
         if c.backend == "ray":
             from torchrl.collectors.distributed import RayCollector
 
-
+            # RayCollector.set_seed seeds the actors' envs only (the process workers' torch and numpy too):
+            # each actor's env factory seeds its process's generators, which sample the actions
+            factories = [functools.partial(_seeded, int(np.random.SeedSequence([seed, i]).generate_state(1)[0]),
+                                           make_worker_env) for i in range(c.num_workers)]
             init = {"address": c.ray_address} if c.ray_address else {"num_cpus": max(os.cpu_count() or 1, c.num_workers)}
             collector = RayCollector(
-                make_worker_env, self.actor, num_collectors=c.num_workers, sync=True,
+                factories, self.actor, num_collectors=c.num_workers, sync=True,
                 frames_per_batch=c.frames_per_batch, total_frames=total_frames,
                 ray_init_config={**_RAY_INIT, **init},
                 remote_configs={"num_cpus": 1},  # Ray's actors are not in this process group: no SIGINT to ignore
@@ -482,7 +486,6 @@ class Trainer:
                 weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)},
                 **devices,
             )
-        seed = cfg.seed if not self.frames else int(np.random.SeedSequence([cfg.seed, self.frames]).generate_state(1)[0])
         collector.set_seed(seed)
         return collector
 
@@ -493,6 +496,13 @@ class Trainer:
         plot_history(self.history, title=f"{self.cfg.algorithm} / {self.cfg.estimator.name} on {self.cfg.env.id}",
                      path=path)
         return path
+
+
+def _seeded(seed: int, make) -> EnvBase:
+    """``make()`` after seeding this process's torch and numpy generators (a Ray actor's env factory)."""
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    return make()
 
 
 def _ignore_sigint() -> None:

@@ -163,3 +163,30 @@ def test_reinforce_with_workers_ctrl_c_leaves_no_process_and_resumes(tmp_path):
     steps = [int(line.split(",")[0]) for line in (run / "logs" / "scalars" / "train" / "episode_return.csv")
              .read_text().splitlines()]
     assert steps == sorted(set(steps)) and steps[-1] == frames + 3200  # each step logged once
+
+
+def ray_run(tmp_path, name):
+    c = cfg(tmp_path, "ppo_cartpole.yaml", "collector.backend=ray", "collector.num_workers=2", "env.num_envs=3",
+            "collector.frames_per_batch=24", "collector.total_frames=96", "eval.interval=0", f"logger.name={name}")
+    trainer = Trainer(c)
+    trainer.update = recorder = Recorder(trainer.actor)
+    trainer.train()
+    return recorder.batches
+
+
+@pytest.mark.slow  # (~30 s a run here: Ray's start)
+def test_ray_backend_local_two_workers_sync_seeds_and_shutdown(tmp_path):
+    """collector.backend=ray, no address: the run starts a local Ray with two collector actors, collects through
+    them (the same [W·B, T] layout, weights synced after every update, actors seeded: a second run samples the
+    same actions) and shuts Ray down at the end."""
+    ray = pytest.importorskip("ray")
+    batches = ray_run(tmp_path, "a")
+    assert not ray.is_initialized()
+    assert len(batches) == 4 and all(b.batch_size == torch.Size([6, 4]) for b in batches)
+    assert len({tuple(row.tolist()) for row in batches[0]["observation"][:, 0]}) == 6
+    for before, after in itertools.pairwise(batches):
+        done = before["next", "done"][:, -1, 0]
+        assert torch.equal(after["step_count"][:, 0, 0], torch.where(done, 0, before["next", "step_count"][:, -1, 0]))
+    for b in batches[1:]:
+        assert (b["action"] == 1).all()
+    assert torch.equal(ray_run(tmp_path, "b")[0]["action"], batches[0]["action"])
