@@ -6,9 +6,9 @@ are the measurements behind its "what remains and why".
     python -m benchmarks.breakdown overhead trpo-update # some parts
 
 Parts (1 torch thread, CartPole-v1):
-  overhead     one Collector step of 8 envs and one PPO minibatch step (256) against a plain gymnasium +
-               torch loop doing the same work (same network and sampling; the same loss in bare torch, clip
-               and Adam on the same tensors)
+  overhead     one Collector step of 8 envs (as the trainer builds it, and with TorchRL's default trajectory
+               ids) and one PPO minibatch step (256) against a plain gymnasium + torch loop doing the same work
+               (same network and sampling; the same loss in bare torch, clip and Adam on the same tensors)
   plain-loop   REINFORCE training frames/s (configs/reinforce_cartpole.yaml: 4000-frame batches,
                reward-to-go, one Adam step per batch) against the minimal gymnasium + torch loop, 8 and 32 envs
   backends     A2C training frames/s (configs/a2c_cartpole.yaml) with each way of batching the 8 envs
@@ -73,8 +73,13 @@ def part_overhead(rounds: int) -> None:
     torch.manual_seed(0)
     env = make_env("CartPole-v1", 8, seed=0)
     actor, critic = make_actor_critic(env)
-    collector = Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)
+    # as the trainer builds it (no trajectory ids), and TorchRL's default beside it
+    collector = Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False,
+                          track_traj_ids=False)
     batches = iter(collector)
+    stock_env = make_env("CartPole-v1", 8, seed=0)
+    stock = Collector(stock_env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)
+    stock_batches = iter(stock)
     net, cnet = actor.module[0].module, critic.module
     venv = gym.make_vec("CartPole-v1", num_envs=8, vectorization_mode="vector_entry_point")
     obs_np = [venv.reset(seed=0)[0]]
@@ -107,15 +112,19 @@ def part_overhead(rounds: int) -> None:
         torch.nn.utils.clip_grad_norm_(params, 0.5)
         optim.step()
 
-    collect = _interleaved({"ours": lambda: next(batches), "plain": plain_collect}, rounds, calls=10, per_call=32)
+    collect = _interleaved({"ours": lambda: next(batches), "plain": plain_collect, "stock": lambda: next(stock_batches)},
+                           rounds, calls=10, per_call=32)
     update = _interleaved({"ours": lambda: gradient_step(loss(flat), optim, params, 0.5, 1), "plain": plain_step},
                           rounds, calls=200)
     collector.shutdown()
+    stock.shutdown()
     print(f"## overhead: ms per step, median of {rounds} interleaved rounds\n")
     print("| what | pg_torchrl | plain gymnasium + torch | ratio |")
     print("|---|---:|---:|---:|")
     for name, m in (("collector step (8 envs)", collect), ("PPO minibatch step (256)", update)):
         print(f"| {name} | {m['ours']:.3f} | {m['plain']:.3f} | {m['ours'] / m['plain']:.2f}× |")
+    print(f"| collector step, TorchRL's default (trajectory ids) | {collect['stock']:.3f} | {collect['plain']:.3f} | "
+          f"{collect['stock'] / collect['plain']:.2f}× |")
     print()
 
 

@@ -448,9 +448,9 @@ class Trainer:
         does, and shuts them down)."""
         cfg, c = self.cfg, self.cfg.collector
         self._batch_reward_norm = False
-        if self.in_process:
+        if self.in_process:  # no ("collector", "traj_ids"): nothing reads it, and it costs ~15% of a step
             return Collector(self.env, self.actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                             device=cfg.device, auto_register_policy_transforms=False)
+                             device=cfg.device, auto_register_policy_transforms=False, track_traj_ids=False)
         # the envs of a worker: everything of the training env but reward normalization, whose statistics
         # must stay in this process (the checkpoint holds them): it is applied to each batch here instead
         make_worker_env = functools.partial(make_env, cfg.env.id, cfg.env.num_envs, obs_norm=self.obs_norm,
