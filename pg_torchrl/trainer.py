@@ -55,13 +55,15 @@ def evaluate(actor: ProbabilisticTensorDictSequential, env: EnvBase, *, seed: in
     whenever they are evaluated."""
     if seed is not None:
         env.set_seed(seed)
+    param = next(actor.parameters(), None)
+    device = env.device if param is None else param.device  # e.g. the policy on the GPU, the envs on the CPU
     n = env.batch_size[0]
     returns = torch.zeros(n, device=env.device)
     finished = torch.zeros(n, dtype=torch.bool, device=env.device)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         for _ in range(max_steps):
-            td = actor(td)
+            td = actor(td) if device == env.device else actor(td.to(device)).to(env.device)
             td, next_td = env.step_and_maybe_reset(td)
             reward = td.get(("next", "reward")).reshape(n)
             returns += torch.where(finished, torch.zeros_like(reward), reward)
@@ -130,10 +132,9 @@ class Trainer:
             self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, clip=cfg.env.reward_clip,
                                                    num_envs=cfg.env.num_envs * cfg.collector.num_workers)
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
-                            reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
-                            device=cfg.device)
+                            reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend)
         self.eval_obs_norm = self.obs_norm.clone() if self.obs_norm is not None else None
-        self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm, device=cfg.device)
+        self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm)  # envs: on the CPU
         m = cfg.model
         net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,
                "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std}
@@ -448,15 +449,16 @@ class Trainer:
         does, and shuts them down)."""
         cfg, c = self.cfg, self.cfg.collector
         self._batch_reward_norm = False
+        # the envs step on the CPU; the policy, and the batches the updates read, are on cfg.device
+        devices = {"env_device": "cpu", "policy_device": cfg.device, "storing_device": cfg.device}
         if self.in_process:  # no ("collector", "traj_ids"): nothing reads it, and it costs ~15% of a step
             return Collector(self.env, self.actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                             device=cfg.device, auto_register_policy_transforms=False, track_traj_ids=False)
+                             auto_register_policy_transforms=False, track_traj_ids=False, **devices)
         # the envs of a worker: everything of the training env but reward normalization, whose statistics
         # must stay in this process (the checkpoint holds them): it is applied to each batch here instead
         make_worker_env = functools.partial(make_env, cfg.env.id, cfg.env.num_envs, obs_norm=self.obs_norm,
                                             reward_shaping=self.shaping, backend=cfg.env.backend)
         self._batch_reward_norm = self.reward_norm is not None
-        devices = {"env_device": "cpu", "policy_device": cfg.device, "storing_device": cfg.device}
         seed = cfg.seed if not self.frames else int(np.random.SeedSequence([cfg.seed, self.frames]).generate_state(1)[0])
         if c.backend == "ray":
             from torchrl.collectors.distributed import RayCollector
