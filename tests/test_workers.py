@@ -116,6 +116,17 @@ def test_two_workers_learn_cartpole(tmp_path, config, frames, threshold):
     assert summary["eval_return"] >= threshold
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("config, frames, extra", [
+    ("a2c_cartpole.yaml", 1600, ["env.num_envs=4"]),  # 40-frame batches: 2 workers × 4 envs × 5 steps
+    ("trpo_cartpole.yaml", 4096, []), ("ppo_kl_cartpole.yaml", 2048, []),
+    ("trpo_mountaincar_continuous.yaml", 4096, [])])
+def test_every_algorithm_runs_with_two_workers(tmp_path, config, frames, extra):
+    summary = Trainer(cfg(tmp_path, config, "collector.num_workers=2", f"collector.total_frames={frames}",
+                          "eval.interval=0", *extra)).train()
+    assert summary["frames"] == frames
+
+
 def _children_gone(pids, timeout=15.0):
     deadline = time.monotonic() + timeout
     alive = list(pids)
