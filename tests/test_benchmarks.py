@@ -134,3 +134,24 @@ def test_only_the_whole_full_suite_publishes_to_the_docs():
     assert not publishes(args("quick", None, None, None))
     assert not publishes(args("full", ["ppo/CartPole-v1"], None, None))
     assert not publishes(args("full", None, [0], None)) and not publishes(args("full", None, None, 1000))
+
+
+def test_scaling_plan_and_table():
+    """benchmarks.scaling: which runs a plan holds (no SubprocVecEnv past 64 envs, workers dividing the envs)
+    and the table of medians over rounds with the ours / SB3 ratio."""
+    import json
+
+    from benchmarks import scaling
+
+    specs = scaling.plan([8, 1024], [1, 3], mujoco=False)
+    assert {"kind": "ours", "env_id": "CartPole-v1", "num_envs": 1024, "workers": 3} not in specs
+    assert [s["vec"] for s in specs if s["kind"] == "sb3" and s["num_envs"] == 1024] == ["dummy"]
+    assert sum(s["kind"] == "sb3" and s["num_envs"] == 8 for s in specs) == 2
+    results = {}
+    for r, (ours, sb3) in enumerate([(3000.0, 2000.0), (5000.0, 1000.0), (4000.0, 3000.0)]):
+        results[scaling._key({"kind": "ours", "env_id": "CartPole-v1", "num_envs": 8, "workers": 1}, r)] = {"fps": ours}
+        results[scaling._key({"kind": "sb3", "env_id": "CartPole-v1", "num_envs": 8, "vec": "dummy"}, r)] = {"fps": sb3}
+    table = scaling.markdown(results)
+    assert "median of 3 rounds" in table
+    assert "| 8 | 4,000 | 2,000 | 2.00× |" in table
+    assert json.loads(scaling._key({"a": 1}, 2)) == {"a": 1, "round": 2}
