@@ -148,7 +148,7 @@ def test_scaling_plan_and_table():
     assert [s["vec"] for s in specs if s["kind"] == "sb3" and s["num_envs"] == 1024] == ["dummy"]
     assert sum(s["kind"] == "sb3" and s["num_envs"] == 8 for s in specs) == 2
     results = {}
-    for r, (ours, sb3) in enumerate([(3000.0, 2000.0), (5000.0, 1000.0), (4000.0, 3000.0)]):
+    for r, (ours, sb3) in enumerate([(3000.0, 2000.0), (9000.0, 1000.0), (4000.0, 6000.0)]):
         results[scaling._key({"kind": "ours", "env_id": "CartPole-v1", "num_envs": 8, "workers": 1}, r)] = {"fps": ours}
         results[scaling._key({"kind": "sb3", "env_id": "CartPole-v1", "num_envs": 8, "vec": "dummy"}, r)] = {"fps": sb3}
     table = scaling.markdown(results)
