@@ -445,8 +445,8 @@ class Trainer:
         ``i·B … i·B + B − 1``, so per-env carries stay valid); or, with ``collector.backend: ray``,
         TorchRL's ``RayCollector`` with the same workers as Ray actors. Workers get their weights after every
         update, their own seeds (TorchRL's ``set_seed`` chain from ``seed``, renewed on resume so that the
-        envs do not replay the run's start) and ignore SIGINT (the training process decides what a Ctrl-C
-        does, and shuts them down)."""
+        envs do not replay the run's start); worker processes ignore SIGINT (the training process decides
+        what a Ctrl-C does, and shuts them down)."""
         cfg, c = self.cfg, self.cfg.collector
         self._batch_reward_norm = False
         # the envs step on the CPU; the policy, and the batches the updates read, are on cfg.device
@@ -472,10 +472,11 @@ class Trainer:
                 factories, self.actor, num_collectors=c.num_workers, sync=True,
                 frames_per_batch=c.frames_per_batch, total_frames=total_frames,
                 ray_init_config={**_RAY_INIT, **init},
-                remote_configs={"num_cpus": 1},  # Ray's actors are not in this process group: no SIGINT to ignore
+                remote_configs={"num_cpus": 1},  # one CPU per actor
                 collector_kwargs={"auto_register_policy_transforms": False},
                 **devices,
             )
+            collector.update_policy_weights_()  # initializes the weight sync (TorchRL warns without it)
         else:
             from torchrl.weight_update import SharedMemWeightSyncScheme
 
