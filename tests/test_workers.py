@@ -109,8 +109,8 @@ def test_two_workers_layout_seeds_weight_sync_and_reward_normalization(tmp_path)
 @pytest.mark.parametrize("config, frames, threshold", [("ppo_cartpole.yaml", 20480, 200),
                                                        ("reinforce_cartpole.yaml", 40000, 200)])
 def test_two_workers_learn_cartpole(tmp_path, config, frames, threshold):
-    """Single process, same settings (8 envs) and budget, seed 0: PPO 149.5, REINFORCE 500 — see
-    docs/benchmarks.md, "Scaling", for the learning comparison."""
+    """2 workers × 8 envs, seed 0: PPO 391.7, REINFORCE 500.0; one process (8 envs), same budgets: 149.5 and
+    500.0 (docs/benchmarks.md, "Scaling")."""
     summary = Trainer(cfg(tmp_path, config, "collector.num_workers=2", f"collector.total_frames={frames}",
                           "eval.interval=0", "eval.episodes=10")).train()
     assert summary["eval_return"] >= threshold
