@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, sections
-from pg_torchrl.envs import BACKENDS, check_env_id
+from pg_torchrl.envs import BACKENDS, check_env_id, check_envpool_id
 from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, EXPLORATIONS, INITS
 from pg_torchrl.objectives.functional import CRITIC_LOSSES
 from pg_torchrl.shaping import POTENTIALS
@@ -29,6 +29,7 @@ __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "vali
            "config_differences", "check_resume"]
 
 LOGGERS = ("csv", "tensorboard", "none")
+COLLECTOR_BACKENDS = ("local", "ray")
 
 
 class ConfigError(ValueError):
@@ -39,7 +40,7 @@ class ConfigError(ValueError):
 class EnvConfig:
     id: str = "CartPole-v1"  # gymnasium id
     num_envs: int = 8  # envs stepped together by the collector
-    backend: str = "vector"  # vector (one process, fastest here) | serial | parallel | gym (see envs.make_env)
+    backend: str = "vector"  # vector (one process) | serial | parallel | gym | envpool (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
     running_obs_norm: bool = False  # running mean/std of the training observations (SB3's VecNormalize; obs_norm.py)
     shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
@@ -50,8 +51,15 @@ class EnvConfig:
 
 @dataclass
 class CollectorConfig:
-    frames_per_batch: int = 4000  # env steps per iteration, over all envs
+    frames_per_batch: int = 4000  # env steps per iteration, over all envs of all workers
     total_frames: int = 200_000  # training budget in env steps
+    # worker processes, each stepping its own env.num_envs envs (1: the envs run in this process, fastest for
+    # small envs); > 1: TorchRL's MultiSyncCollector (backend local) or RayCollector (backend ray)
+    num_workers: int = 1
+    sync: bool = True  # workers collect in lockstep with the updates (on-policy); false (async) is refused
+    backend: str = "local"  # local (this machine) | ray (TorchRL's RayCollector; the ray extra)
+    ray_address: Optional[str] = None  # backend ray: an existing cluster (e.g. "auto", "ray://head:10001");
+    # null: the run starts a local Ray and shuts it down at the end
 
 
 @dataclass
@@ -237,6 +245,7 @@ def validate(cfg: TrainConfig) -> None:
         ("eval.episodes", cfg.eval.episodes),
         ("num_threads", cfg.num_threads),
         ("logger.log_interval", cfg.logger.log_interval),
+        ("collector.num_workers", cfg.collector.num_workers),
     ]:
         _require(value >= 1, key, value, "an integer >= 1")
     for key, value in [("eval.interval", cfg.eval.interval), ("logger.checkpoint_interval", cfg.logger.checkpoint_interval)]:
@@ -250,6 +259,7 @@ def validate(cfg: TrainConfig) -> None:
              "a list of positive layer widths")
     _require(cfg.collector.frames_per_batch % cfg.env.num_envs == 0, "collector.frames_per_batch",
              cfg.collector.frames_per_batch, f"a multiple of env.num_envs={cfg.env.num_envs}")
+    _check_collector(cfg)
     # load_config and apply_overrides round it up; a TrainConfig built in code must be whole batches
     _require(cfg.collector.total_frames % cfg.collector.frames_per_batch == 0, "collector.total_frames",
              cfg.collector.total_frames, f"a multiple of collector.frames_per_batch={cfg.collector.frames_per_batch}")
@@ -265,6 +275,11 @@ def validate(cfg: TrainConfig) -> None:
     _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
              "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
+    if cfg.env.backend == "envpool":
+        try:
+            check_envpool_id(cfg.env.id)
+        except (ImportError, ValueError) as err:
+            raise ConfigError(f"env.backend='envpool' with env.id={cfg.env.id!r}: {err}") from None
     _require(cfg.env.reward_clip > 0, "env.reward_clip", cfg.env.reward_clip, "a value > 0")
     _require(not (cfg.env.normalize_obs and cfg.env.running_obs_norm), "env.running_obs_norm",
              cfg.env.running_obs_norm, "false when env.normalize_obs is true (choose one observation normalization)")
@@ -282,6 +297,35 @@ def validate(cfg: TrainConfig) -> None:
     space = _check_env(cfg.env.id)
     _require(cfg.model.exploration == "gaussian" or isinstance(space, gym.spaces.Box), "model.exploration",
              cfg.model.exploration, f"'gaussian' for env.id={cfg.env.id!r}: gSDE needs Box actions, not {space}")
+
+
+def _check_collector(cfg: TrainConfig) -> None:
+    """``collector.*``: the workers, the backend and what they can serve."""
+    c = cfg.collector
+    _require(c.backend in COLLECTOR_BACKENDS, "collector.backend", c.backend, f"one of {COLLECTOR_BACKENDS}")
+    _require(c.sync, "collector.sync", c.sync,
+             "true: the updates are on-policy, and an asynchronous collector hands them batches from older "
+             "policies, one worker at a time (which also breaks the per-env carry of critic-free returns)")
+    _require(c.ray_address is None or c.backend == "ray", "collector.ray_address", c.ray_address,
+             "null unless collector.backend is 'ray'")
+    if c.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("collector.backend='ray' needs the ray package: "
+                              "pip install -c constraints.txt -e '.[ray]'") from None
+    if c.num_workers > 1 or c.backend == "ray":
+        envs = c.num_workers * cfg.env.num_envs
+        _require(c.frames_per_batch % envs == 0, "collector.frames_per_batch", c.frames_per_batch,
+                 f"a multiple of collector.num_workers × env.num_envs = {c.num_workers} × {cfg.env.num_envs} "
+                 f"(each worker collects an equal share of every batch)")
+        workers = "with worker processes (collector.num_workers > 1 or collector.backend=ray)"
+        _require(not cfg.env.running_obs_norm, "env.running_obs_norm", cfg.env.running_obs_norm,
+                 f"false {workers}: its running statistics would live in each worker, apart from the "
+                 "evaluation env and the checkpoint (env.normalize_obs, fitted once, works)")
+        _require(cfg.model.exploration == "gaussian", "model.exploration", cfg.model.exploration,
+                 f"'gaussian' {workers}: the workers' copies of a gSDE policy would not draw new noise at the "
+                 "start of each rollout")
 
 
 def _floats(obj, prefix: str = ""):
@@ -371,15 +415,15 @@ def from_dict(data: dict) -> TrainConfig:
 # What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
 # were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
 RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.running_obs_norm",
-                "env.normalize_reward", "collector.frames_per_batch", "model.")
+                "env.normalize_reward", "collector.frames_per_batch", "collector.num_workers", "model.")
 
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
     ``env.num_envs``, ``env.normalize_obs``, ``env.running_obs_norm``, ``env.normalize_reward``,
-    ``collector.frames_per_batch`` or any ``model.*`` key, or a ``collector.total_frames`` below the
-    ``frames`` the checkpoint has already trained (equal: the run just ends). Raises :class:`ConfigError`
-    naming the keys with their saved and new values."""
+    ``collector.frames_per_batch``, ``collector.num_workers`` or any ``model.*`` key, or a
+    ``collector.total_frames`` below the ``frames`` the checkpoint has already trained (equal: the run just
+    ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
     changed = [k for k in config_differences(saved, new)
                if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]
     if changed:
