@@ -29,8 +29,9 @@ def _median_steps(steps: list) -> str:
 
 
 def table(cell: str, runs: dict[str, list[Result]], without: list[str]) -> str:
-    out = [f"| {cell} | seeds | final eval per seed | mean ± std | steps to {THRESHOLDS[CELLS_BY_NAME[cell].env_id]:g} "
-           "per seed | median (reached) |", "|---|---|---|---:|---|---:|"]
+    threshold = THRESHOLDS[CELLS_BY_NAME[cell].env_id]
+    out = [f"| {cell} | seeds | final eval per seed | mean ± std | steps to {threshold:g} per seed | median (reached) |",
+           "|---|---|---|---:|---|---:|"]
     for arm, results in runs.items():
         finals = [r.final_mean for r in results]
         steps = [r.steps_to_threshold for r in results]

@@ -2,11 +2,11 @@
 # exploration (new noise once per 2048-step rollout, log-std 0) with a Normal policy whose actions reach the env
 # clipped, observation normalization, orthogonal init, no shaping; RL Zoo's 20k-step budget. (RL Zoo's own
 # settings — 1 env, 8-step rollouts, gSDE, log_std_init −3.29 — differ; ours are the CleanRL/SB3 PPO defaults
-# with 8 envs.) Measured (evaluation every 4,096 steps): ≥ 90 at 4k (seeds 0 and 1) and 8k (seed 2); final 93.2,
-# 32.2 (seed 1 fell from 92 at 16k), 91.5. The TanhNormal policy with a state-independent log-std
-# (model.exploration=gaussian model.continuous_distribution=tanh_normal) is steadier and slower: ≥ 90 at 8k, 20k,
-# 12k steps, final 97.9 ± 0.8 over seeds 0–2. The energy shaping (env.shaping=energy, scale 30) made seed 0
-# settle on doing nothing (−0.0 over 100k steps), so it is off.
+# with 8 envs.) Measured (python -m benchmarks.ablate ppo/MountainCarContinuous-v0, seeds 0–2): ≥ 90 at 4k, 4k
+# and 8k steps, final 93.2, 32.2 (seed 1 fell from 92 at 16k), 91.5; with the TanhNormal policy instead
+# (model.exploration=gaussian model.continuous_distribution=tanh_normal): ≥ 90 at 8k, 16k, 16k, final 97.6,
+# −2.9, 98.2. The energy shaping (env.shaping=energy, scale 30) made seed 0 settle on doing nothing (−0.0 over
+# 100k steps), so it is off.
 algorithm: ppo
 seed: 0
 env:

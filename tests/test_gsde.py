@@ -10,7 +10,13 @@ from torchrl.modules import IndependentNormal
 
 from pg_torchrl.config import ConfigError, load_config
 from pg_torchrl.envs import make_env
-from pg_torchrl.models import GSDEActor, GSDEHead, make_actor, make_actor_critic, reset_exploration_noise
+from pg_torchrl.models import (
+    GSDEActor,
+    GSDEHead,
+    make_actor,
+    make_actor_critic,
+    reset_exploration_noise,
+)
 
 QUIET = ["logger.backend=none", "logger.progress=false", "eval.episodes=2"]
 
@@ -84,7 +90,7 @@ def test_the_sampled_actions_have_the_distribution_the_losses_use():
 def test_the_std_is_learned_through_log_std_only():
     """SB3's learn_features=False: the features enter the variance detached."""
     h = head()
-    loc, scale = h(torch.randn(6, 5))
+    _, scale = h(torch.randn(6, 5))
     scale.sum().backward()
     assert h.log_std.grad.abs().sum() > 0
     assert all(p.grad is None or p.grad.abs().sum() == 0 for p in h.trunk.parameters())
