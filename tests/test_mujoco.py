@@ -81,30 +81,14 @@ def test_resume_is_exact_on_mujoco(tmp_path):
     """The checkpoint holds the simulations (MuJoCo envs pickle as their constructor arguments only), the
     running observation and reward statistics: stopped after its second batch and resumed, a run ends
     bit-identical to the same run uninterrupted."""
-    import os
-    import signal
 
-    from test_resume import same_logs, same_run
+    from test_resume import same_logs, same_run, whole_and_resumed
 
-    from pg_torchrl.trainer import TrainingInterrupted, trainer_from_checkpoint
 
     common = ["collector.frames_per_batch=128", "collector.total_frames=512", "optim.epochs=1",
               "optim.num_minibatches=2", "logger.progress=false", "logger.checkpoint_interval=1", "eval.interval=2",
-              "eval.episodes=1", f"logger.run_dir={tmp_path}"]
-    whole = Trainer(load_config(CONFIGS / "ppo_hopper.yaml", [*common, "logger.name=whole"]))
-    whole.train()
-    cut = Trainer(load_config(CONFIGS / "ppo_hopper.yaml", [*common, "logger.name=cut"]))
-    original = cut.update.step
-
-    def stop(batch, index):
-        if index == 1:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(batch, index)
-
-    cut.update.step = stop
-    with pytest.raises(TrainingInterrupted):
-        cut.train()
-    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+              "eval.episodes=1"]
+    whole, resumed = whole_and_resumed(CONFIGS / "ppo_hopper.yaml", common, tmp_path)
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())
     same_logs(tmp_path / "whole", tmp_path / "cut")

@@ -1,18 +1,16 @@
 """RunningObsNorm against a direct computation and against SB3's VecNormalize(norm_obs=True, norm_reward=False)
 on the same observation stream; in the trainer: updated by the training env only, evaluation reads the same
 statistics frozen, the config keys, and exact resume with the statistics in the checkpoint."""
-import os
-import signal
 
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from test_resume import CONFIGS, QUIET, same_logs, same_run
+from test_resume import CONFIGS, QUIET, same_logs, same_run, whole_and_resumed
 
 from pg_torchrl.config import ConfigError, check_resume, load_config
 from pg_torchrl.obs_norm import RunningObsNorm
-from pg_torchrl.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
+from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
 
 B, T, D = 3, 40, 4
 
@@ -120,21 +118,8 @@ def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
 def test_resume_is_exact_with_running_observation_normalization(tmp_path):
     common = ["env.normalize_obs=false", "env.running_obs_norm=true", "env.normalize_reward=true",
               "collector.frames_per_batch=1024", "collector.total_frames=4096", "optim.num_minibatches=8",
-              "optim.epochs=2", *QUIET, f"logger.run_dir={tmp_path}"]
-    whole = Trainer(load_config(CONFIGS / "ppo_pendulum.yaml", [*common, "logger.name=whole"]))
-    whole.train()
-    cut = Trainer(load_config(CONFIGS / "ppo_pendulum.yaml", [*common, "logger.name=cut"]))
-    original = cut.update.step
-
-    def stop(batch, index):
-        if index == 1:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(batch, index)
-
-    cut.update.step = stop
-    with pytest.raises(TrainingInterrupted):
-        cut.train()
-    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+              "optim.epochs=2", *QUIET]
+    whole, resumed = whole_and_resumed(CONFIGS / "ppo_pendulum.yaml", common, tmp_path)
     assert 0 < float(resumed.obs_norm.count) < 4096
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())

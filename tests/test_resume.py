@@ -234,10 +234,21 @@ def resumed_batch(trainer):
     ("ppo_pendulum.yaml", 12288, 1, ["model.exploration=gaussian", "model.continuous_distribution=tanh_normal"]),
 ])
 def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, extra, tmp_path):
-    common = [f"collector.total_frames={frames}", *QUIET, f"logger.run_dir={tmp_path}", *extra]
-    whole = Trainer(load_config(CONFIGS / config, [*common, "logger.name=whole"]))
+    whole, resumed = whole_and_resumed(CONFIGS / config, [f"collector.total_frames={frames}", *QUIET, *extra],
+                                       tmp_path, stop_after=stop_after)
+    resumed.train()
+    same_run(whole.state_dict(), resumed.state_dict())
+    same_logs(tmp_path / "whole", tmp_path / "cut")
+
+
+def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, stop_after: int = 1):
+    """``config`` trained to the end in ``tmp_path/whole``, and again in ``tmp_path/cut`` stopped by a SIGTERM
+    in the update of batch ``stop_after`` (0-based); returns ``(whole, resumed)``, the second loaded from the
+    cut run's checkpoint and not trained yet."""
+    common = [*overrides, f"logger.run_dir={tmp_path}"]
+    whole = Trainer(load_config(config, [*common, "logger.name=whole"]))
     whole.train()
-    cut = Trainer(load_config(CONFIGS / config, [*common, "logger.name=cut"]))
+    cut = Trainer(load_config(config, [*common, "logger.name=cut"]))
     original = cut.update.step
 
     def stop(batch, index):
@@ -249,6 +260,4 @@ def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_a
     with pytest.raises(TrainingInterrupted):
         cut.train()
     resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
-    resumed.train()
-    same_run(whole.state_dict(), resumed.state_dict())
-    same_logs(tmp_path / "whole", tmp_path / "cut")
+    return whole, resumed
