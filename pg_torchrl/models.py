@@ -148,9 +148,6 @@ class GSDEActor(ProbabilisticActor):
     (``ExplorationType.RANDOM``, the collector) the action is the head's ``μ + zᵀE`` with the held noise,
     written with its log-probability under that distribution."""
 
-    def reset_noise(self) -> None:
-        self.module[0].module.reset_noise()
-
     def forward(self, *args, **kwargs):
         params_module, prob = self.module[0], self.module[-1]
         kind = interaction_type() or prob.default_interaction_type
@@ -251,7 +248,7 @@ def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distri
                             num_cells=list(hidden_sizes[:-1]), activation_class=_activation(activation),
                             activate_last_layer=True)
                 width = int(hidden_sizes[-1])
-            else:  # the features are the input (a shared trunk's "hidden")
+            else:  # no hidden layer (model.hidden_sizes: []): the features are the input
                 trunk, width = nn.Identity(), in_features
             head = GSDEHead(trunk, nn.Linear(width, action_dim), init_log_std, sde_sample_freq)
             actor_class = GSDEActor

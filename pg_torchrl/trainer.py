@@ -135,15 +135,14 @@ class Trainer:
             self.reward_norm = RewardNormalization(gamma=cfg.estimator.gamma, clip=cfg.env.reward_clip,
                                                    num_envs=cfg.env.num_envs * cfg.collector.num_workers)
         m = cfg.model
-        # the env gets the sample clipped to its box (a no-op for tanh)
-        clip = self.clip_actions = m.continuous_distribution != "normal"
+        self.clip_actions = m.continuous_distribution != "normal"  # the env gets the sample clipped to its box
         self.env = make_env(cfg.env.id, cfg.env.num_envs, seed=cfg.seed, obs_norm=self.obs_norm,
                             reward_shaping=shaping, reward_norm=self.reward_norm, backend=cfg.env.backend,
-                            clip_actions=clip)
+                            clip_actions=self.clip_actions)
         self.eval_obs_norm = None if self.obs_norm is None else \
             self.obs_norm.frozen() if isinstance(self.obs_norm, RunningObsNorm) else self.obs_norm.clone()
         self.eval_env = make_env(cfg.env.id, cfg.eval.episodes, obs_norm=self.eval_obs_norm,
-                                 clip_actions=clip)  # envs: on the CPU
+                                 clip_actions=self.clip_actions)  # envs: on the CPU
         net = {"hidden_sizes": m.hidden_sizes, "activation": m.activation,
                "continuous_distribution": m.continuous_distribution, "init_log_std": m.init_log_std,
                "exploration": m.exploration, "sde_sample_freq": m.sde_sample_freq}
