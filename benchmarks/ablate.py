@@ -19,7 +19,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from benchmarks.run import CELLS_BY_NAME, ROOT, THRESHOLDS, Result, run_ours
-from pg_torchrl._io import atomic_write
+from pg_torchrl.app._io import atomic_write
 
 
 def _median_steps(steps: list) -> str:

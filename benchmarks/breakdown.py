@@ -37,8 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from pg_torchrl.config import load_config
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.config import load_config
+from pg_torchrl.app.trainer import Trainer
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0"]

@@ -25,7 +25,7 @@ def torchrl_native_ppo(frames: int, seed: int, eval_every: int, threshold: float
 
     from pg_torchrl.envs import make_env
     from pg_torchrl.models import make_actor_critic, orthogonal_init_
-    from pg_torchrl.trainer import evaluate
+    from pg_torchrl.app.trainer import evaluate
 
     torch.manual_seed(seed)
     env = SerialEnv(8, lambda: GymEnv("CartPole-v1", categorical_action_encoding=True))

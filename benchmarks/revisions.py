@@ -28,9 +28,9 @@ FRAMES = {"ppo": 51_200, "a2c": 40_000, "trpo": 51_200, "reinforce": 80_000, "pp
 _RUN = """
 import json, sys, tempfile, torch
 torch.set_num_threads(1)
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 try:
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.trainer import Trainer
 except ImportError:  # revisions before the trainer/pipeline split
     from pg_torchrl.pipeline import Trainer
 cfg = load_config(sys.argv[1], ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0",

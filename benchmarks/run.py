@@ -51,8 +51,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pg_torchrl._io import atomic_write
-from pg_torchrl.algorithms import ALGORITHMS
+from pg_torchrl.app._io import atomic_write
+from pg_torchrl.app.algorithms import ALGORITHMS
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
@@ -186,8 +186,8 @@ def _first(curve, threshold):
 
 def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = ()) -> Result:
     """Our config of ``cell`` (with ``overrides``, e.g. an ablation's) for ``frames`` steps at ``seed``."""
-    from pg_torchrl.config import load_config
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
 
     path = ROOT / "configs" / cell.config
     fpb = load_config(path, list(overrides)).collector.frames_per_batch
@@ -452,7 +452,7 @@ def update_doc(path: Path, suite: str, table: str) -> None:
 
 
 def plot(results: list[Result], path: Path) -> Path | None:
-    from pg_torchrl.plotting import plot_curves
+    from pg_torchrl.app.plotting import plot_curves
 
     cells = list(dict.fromkeys(r.cell for r in results))
     path.mkdir(parents=True, exist_ok=True)

@@ -36,8 +36,8 @@ def _frames(num_envs: int, frames: int, steps: int = 32) -> tuple[int, int]:
 
 
 def job_ours(env_id: str, num_envs: int, workers: int, frames: int, backend: str = "vector") -> dict:
-    from pg_torchrl.config import load_config
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
 
     fpb, total = _frames(num_envs, frames)
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,4 +1,4 @@
-# TRPO on MountainCar-v0 with potential-based height shaping (pg_torchrl.shaping) and observation
+# TRPO on MountainCar-v0 with potential-based height shaping (pg_torchrl.envs.shaping) and observation
 # normalization; evaluation reports the true, unshaped return. Not tuned yet, and not reliably solving
 # (≥ −110): within 100k frames no seed of 0–2 (docs/benchmarks.md), within 307k
 # one seed of 4 (tutorials/03_trpo_mountaincar.py). sb3-contrib with RL Zoo's settings solves it in ~50–80k.

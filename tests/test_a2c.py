@@ -9,11 +9,11 @@ from torch import nn
 from torch.distributions import Categorical
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic
 from pg_torchrl.objectives import A2CLoss
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
 
 CONFIGS = Path(__file__).parent.parent / "configs"

@@ -100,7 +100,7 @@ def test_every_budget_is_whole_batches_on_both_sides():
     that is not a multiple of both would time unequal amounts of work. Evaluations fall on batch ends."""
     from benchmarks.run import CELLS
 
-    from pg_torchrl.config import load_config
+    from pg_torchrl.app.config import load_config
 
     sb3_default_n_steps = {"ppo": 2048, "a2c": 5, "trpo": 2048}
     mujoco = importlib.util.find_spec("mujoco") is not None

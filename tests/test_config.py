@@ -5,7 +5,7 @@ import gymnasium as gym
 import pytest
 from omegaconf import OmegaConf
 
-from pg_torchrl.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
+from pg_torchrl.app.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
 
 CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.yaml"))
 BASE = Path(__file__).parent.parent / "configs" / "reinforce_cartpole.yaml"
@@ -109,7 +109,7 @@ def test_unservable_action_space():
 
 
 def test_config_differences_names_the_changed_keys():
-    from pg_torchrl.config import config_differences
+    from pg_torchrl.app.config import config_differences
 
     a = load_config(BASE)
     assert config_differences(a, load_config(BASE, ["seed=4", "optim.lr=0.5"])) == ["optim.lr", "seed"]

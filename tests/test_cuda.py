@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from pg_torchrl.config import load_config
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.config import load_config
+from pg_torchrl.app.trainer import Trainer
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 CONFIGS = Path(__file__).parent.parent / "configs"
@@ -44,8 +44,8 @@ def test_two_workers_with_the_policy_on_the_gpu(tmp_path):
 
 
 def test_resume_on_the_gpu_is_exact(tmp_path):
-    from pg_torchrl.checkpoint import load_checkpoint
-    from pg_torchrl.trainer import trainer_from_checkpoint
+    from pg_torchrl.app.checkpoint import load_checkpoint
+    from pg_torchrl.app.trainer import trainer_from_checkpoint
 
     a = Trainer(cfg(tmp_path / "a", "ppo_cartpole.yaml", "collector.total_frames=2560"))
     a.train()

@@ -6,7 +6,7 @@ import sys
 import pytest
 import torch
 
-from pg_torchrl.config import ConfigError, load_config
+from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.envs import make_env
 
 pytest.importorskip("envpool")
@@ -78,7 +78,7 @@ def test_unknown_envpool_id_and_missing_envpool_are_clear_errors(tmp_path, monke
 
 
 def test_ppo_trains_on_envpool(tmp_path):
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.trainer import Trainer
 
     cfg = load_config("configs/ppo_cartpole.yaml", ["env.backend=envpool", "collector.total_frames=2560",
                                                     f"logger.run_dir={tmp_path}", "logger.progress=false",

@@ -222,7 +222,7 @@ def test_a_saved_env_state_unpickles_gymnasium_and_numpy_only():
     import os
     import pickle
 
-    from pg_torchrl.envs import _safe_unpickle
+    from pg_torchrl.envs.state import safe_unpickle as _safe_unpickle
 
     class Payload:
         def __reduce__(self):

@@ -182,8 +182,8 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     on once, whole, with its true reward-to-go, although the batch ends cut most of them."""
     from torchrl.collectors import Collector
 
-    from pg_torchrl.config import load_config
-    from pg_torchrl.algorithms import ALGORITHMS, remaining_budget
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.algorithms import ALGORITHMS, remaining_budget
 
     cfg = load_config(None, ["estimator.gamma=1.0", "loss.normalize_advantage=false"])
     env = CountdownEnv.make()

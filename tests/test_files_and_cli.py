@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from pg_torchrl import cli
-from pg_torchrl.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
-from pg_torchrl.config import ConfigError, apply_overrides, check_resume, load_config
+from pg_torchrl.app import cli
+from pg_torchrl.app.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
+from pg_torchrl.app.config import ConfigError, apply_overrides, check_resume, load_config
 
 ROOT = Path(__file__).parent.parent
 PPO = ROOT / "configs" / "ppo_cartpole.yaml"  # batches of 256 frames
@@ -101,7 +101,7 @@ def test_the_code_payload_is_live_and_is_not_run(tmp_path, checkpoint):
 
 def test_a_bad_file_from_the_console_has_no_traceback(tmp_path, checkpoint):
     path = _bad_file("code_torch", tmp_path, checkpoint)
-    proc = subprocess.run([sys.executable, "-m", "pg_torchrl.cli", "evaluate", str(path)], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "pg_torchrl.app.cli", "evaluate", str(path)], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr and str(path) in proc.stderr
@@ -212,7 +212,7 @@ def train_stdout(tmp_path_factory) -> str:
     """The console's stdout of a tiny PPO run with 4 minibatches (through the ReplayBuffer), no logger."""
     runs = tmp_path_factory.mktemp("quiet")
     proc = subprocess.run(
-        [sys.executable, "-m", "pg_torchrl.cli", "train", str(PPO), "collector.total_frames=512",
+        [sys.executable, "-m", "pg_torchrl.app.cli", "train", str(PPO), "collector.total_frames=512",
          "optim.num_minibatches=4", "logger.backend=none", f"logger.run_dir={runs}", *TINY],
         capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -239,13 +239,13 @@ def test_evaluate_reproduces_the_runs_own_evaluation(checkpoint, capsys):
 
 
 def test_non_finite_evaluation_returns_exit_1(checkpoint, monkeypatch, capsys):
-    import pg_torchrl.trainer
+    import pg_torchrl.app.trainer
 
-    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env, **kw: np.array([float("nan"), 10.0]))
+    monkeypatch.setattr(pg_torchrl.app.trainer, "evaluate", lambda actor, env, **kw: np.array([float("nan"), 10.0]))
     assert cli.main(["evaluate", str(checkpoint), "--episodes", "2", "--json"]) == 1
     out, err = capsys.readouterr()
     assert out == "" and err.startswith("error: CartPole-v1: non-finite evaluation returns [nan, 10.0]")
-    monkeypatch.setattr(pg_torchrl.trainer, "evaluate", lambda actor, env, **kw: np.array([float("inf"), 10.0]))
+    monkeypatch.setattr(pg_torchrl.app.trainer, "evaluate", lambda actor, env, **kw: np.array([float("inf"), 10.0]))
     assert cli.main(["evaluate", str(checkpoint), "--episodes", "2"]) == 1
     assert "[inf, 10.0]" in capsys.readouterr().err
     monkeypatch.undo()
@@ -265,7 +265,7 @@ class _StubTrainer:
 
 
 def test_a_first_interrupt_names_the_saved_checkpoint(capsys):
-    from pg_torchrl.trainer import TrainingInterrupted
+    from pg_torchrl.app.trainer import TrainingInterrupted
 
     ckpt = Path("runs/x/checkpoint.pt")
     assert cli._run(_StubTrainer(TrainingInterrupted("SIGTERM", 512, ckpt), (512, ckpt))) == 130

@@ -8,7 +8,7 @@ from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal
 
-from pg_torchrl.config import ConfigError, load_config
+from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import (
     GSDEActor,
@@ -119,7 +119,7 @@ def test_refusals():
 
 @pytest.mark.parametrize("algorithm", ["ppo", "a2c", "trpo"])
 def test_every_algorithm_with_a_critic_trains_with_gsde(algorithm, tmp_path):
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.trainer import Trainer
 
     cfg = load_config(f"configs/{algorithm}_pendulum.yaml", [
         *QUIET, "collector.total_frames=2048", f"logger.run_dir={tmp_path}", "model.exploration=gsde",

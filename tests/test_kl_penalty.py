@@ -7,10 +7,10 @@ import torch
 from torch import distributions as d
 from torchrl.objectives import KLPENPPOLoss
 
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 from pg_torchrl.objectives import KLPenaltyLoss, ReinforceLoss
 from pg_torchrl.optim import flat_grad
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.updates import KLPenaltyUpdate
 from test_ppo import collected  # noqa: E402  (tests/ is on sys.path under pytest)
 

@@ -3,8 +3,8 @@ from pathlib import Path
 
 import pytest
 
-from pg_torchrl.config import load_config
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.config import load_config
+from pg_torchrl.app.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 

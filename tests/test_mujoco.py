@@ -10,10 +10,10 @@ import torch
 
 pytest.importorskip("mujoco")
 
-from pg_torchrl import cli
-from pg_torchrl.config import load_config
+from pg_torchrl.app import cli
+from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 ENVS = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d"}
@@ -67,7 +67,7 @@ def test_every_mujoco_config_trains_a_few_hundred_steps(algorithm, env_id, tmp_p
     trainer = Trainer(cfg)
     summary = trainer.train()
     assert summary["frames"] == cfg.collector.total_frames and np.isfinite(summary["eval_return"])
-    assert float(trainer.obs_norm.count) == pytest.approx(cfg.collector.total_frames + 1e-4)
+    assert float(trainer.parts.obs_norm.count) == pytest.approx(cfg.collector.total_frames + 1e-4)
     assert all(torch.isfinite(p).all() for p in trainer.actor.parameters())
 
 

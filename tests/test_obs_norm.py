@@ -8,9 +8,9 @@ import torch
 from tensordict import TensorDict
 from test_resume import CONFIGS, QUIET, same_logs, same_run, whole_and_resumed
 
-from pg_torchrl.config import ConfigError, check_resume, load_config
-from pg_torchrl.obs_norm import RunningObsNorm
-from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
+from pg_torchrl.app.config import ConfigError, check_resume, load_config
+from pg_torchrl.envs.obs_norm import RunningObsNorm
+from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
 B, T, D = 3, 40, 4
 
@@ -106,13 +106,13 @@ def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
         "collector.total_frames=1024", "optim.num_minibatches=4", "optim.epochs=1", *QUIET,
         f"logger.run_dir={tmp_path}", "logger.name=a"])
     trainer = Trainer(cfg)
-    assert isinstance(trainer.obs_norm, RunningObsNorm) and trainer.eval_obs_norm.mean is trainer.obs_norm.mean
+    assert isinstance(trainer.parts.obs_norm, RunningObsNorm) and trainer.parts.eval_obs_norm.mean is trainer.parts.obs_norm.mean
     trainer.train()  # evaluations ran (eval.interval=2 and at the end) without counting
-    assert float(trainer.obs_norm.count) == pytest.approx(1024 + 1e-4)  # the training steps only
+    assert float(trainer.parts.obs_norm.count) == pytest.approx(1024 + 1e-4)  # the training steps only
     state = trainer.state_dict()
-    torch.testing.assert_close(state["obs_norm"]["var"], trainer.obs_norm.var, rtol=0, atol=0)
+    torch.testing.assert_close(state["obs_norm"]["var"], trainer.parts.obs_norm.var, rtol=0, atol=0)
     again, _ = trainer_from_checkpoint(tmp_path / "a" / "checkpoint.pt")  # evaluate: the statistics come back
-    torch.testing.assert_close(again.eval_obs_norm.mean, trainer.obs_norm.mean, rtol=0, atol=0)
+    torch.testing.assert_close(again.parts.eval_obs_norm.mean, trainer.parts.obs_norm.mean, rtol=0, atol=0)
 
 
 def test_resume_is_exact_with_running_observation_normalization(tmp_path):
@@ -120,8 +120,8 @@ def test_resume_is_exact_with_running_observation_normalization(tmp_path):
               "collector.frames_per_batch=1024", "collector.total_frames=4096", "optim.num_minibatches=8",
               "optim.epochs=2", *QUIET]
     whole, resumed = whole_and_resumed(CONFIGS / "ppo_pendulum.yaml", common, tmp_path)
-    assert 0 < float(resumed.obs_norm.count) < 4096
+    assert 0 < float(resumed.parts.obs_norm.count) < 4096
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())
     same_logs(tmp_path / "whole", tmp_path / "cut")
-    torch.testing.assert_close(resumed.obs_norm.var, whole.obs_norm.var, rtol=0, atol=0)
+    torch.testing.assert_close(resumed.parts.obs_norm.var, whole.parts.obs_norm.var, rtol=0, atol=0)

@@ -15,13 +15,13 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic, orthogonal_init_
 from pg_torchrl.objectives import PPOClipLoss, ReinforceLoss
 from pg_torchrl.optim import flat_grad
-from pg_torchrl.algorithms import ALGORITHMS, make_estimator, remaining_budget
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator, remaining_budget
+from pg_torchrl.app.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 EPS = 0.2

@@ -5,12 +5,12 @@ from types import SimpleNamespace
 
 import pytest
 
-import pg_torchrl.config as config_module
-from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, TRPOConfig, make_estimator
-from pg_torchrl.config import ConfigError, load_config
+import pg_torchrl.app.config as config_module
+from pg_torchrl.app.algorithms import ALGORITHMS, ESTIMATORS, TRPOConfig, make_estimator
+from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.objectives import A2CLoss, TRPOLoss
 from pg_torchrl.optim import trust_region_step
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.trainer import Trainer
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 
@@ -62,7 +62,7 @@ def test_algorithm_checks_run_from_the_registry():
 
 
 def test_cli_help_lists_the_registry(capsys):
-    from pg_torchrl import cli
+    from pg_torchrl.app import cli
 
     with pytest.raises(SystemExit):
         cli.main(["--help"])

@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from pg_torchrl import cli
-from pg_torchrl.checkpoint import load_checkpoint
-from pg_torchrl.config import ConfigError, load_config
-from pg_torchrl.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
+from pg_torchrl.app import cli
+from pg_torchrl.app.checkpoint import load_checkpoint
+from pg_torchrl.app.config import ConfigError, load_config
+from pg_torchrl.app.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
 from pg_torchrl.updates import NonFiniteLossError
 
 CONFIGS = Path(__file__).parent.parent / "configs"
@@ -27,7 +27,7 @@ CELLS = {"ppo": ("ppo_cartpole.yaml", 7680), "a2c": ("a2c_cartpole.yaml", 3000),
 
 
 def train_cmd(config: str, frames: int, run_dir: Path) -> list[str]:
-    return [sys.executable, "-m", "pg_torchrl.cli", "train", str(CONFIGS / config), f"collector.total_frames={frames}",
+    return [sys.executable, "-m", "pg_torchrl.app.cli", "train", str(CONFIGS / config), f"collector.total_frames={frames}",
             f"logger.run_dir={run_dir}", "logger.name=run", *QUIET]
 
 
@@ -171,7 +171,7 @@ def test_evaluation_is_a_function_of_the_weights(tmp_path, monkeypatch):
     assert fresh.evaluate() == again[0]  # what `pg-torchrl evaluate --episodes 4` reports
     import numpy as np
 
-    from pg_torchrl import trainer as trainer_module
+    from pg_torchrl.app import trainer as trainer_module
 
     monkeypatch.setattr(trainer_module, "evaluate", lambda *a, **k: np.array([1.0, float("nan")]))
     with pytest.raises(NonFiniteLossError, match=r"evaluation returns \[1.0, nan\] on CartPole-v1 .* not finite"):

@@ -5,9 +5,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from pg_torchrl.config import load_config
-from pg_torchrl.reward_norm import RewardNormalization
-from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
+from pg_torchrl.app.config import load_config
+from pg_torchrl.envs.reward_norm import RewardNormalization
+from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
 B, T, GAMMA = 3, 60, 0.9
 
@@ -95,15 +95,15 @@ def test_training_env_only_and_its_statistics_resume_exactly(tmp_path):
               "logger.checkpoint_interval=1", "eval.interval=1", "eval.episodes=2", f"logger.run_dir={tmp_path}"]
     cfg = load_config("configs/a2c_pendulum.yaml", [*common, "logger.name=a"])
     trainer = Trainer(cfg)
-    assert trainer.reward_norm is not None
+    assert trainer.parts.reward_norm is not None
     trainer.train()
     # the trained-on rewards are scaled; evaluation reports Pendulum's true return (≤ 0, of order −1000)
-    assert float(trainer.reward_norm.count) > 1000 and trainer.history.eval_return[-1] < -100
+    assert float(trainer.parts.reward_norm.count) > 1000 and trainer.history.eval_return[-1] < -100
     state = trainer.state_dict()
-    torch.testing.assert_close(state["reward_norm"]["var"], trainer.reward_norm.var)
+    torch.testing.assert_close(state["reward_norm"]["var"], trainer.parts.reward_norm.var)
     resumed, _ = trainer_from_checkpoint(tmp_path / "a" / "checkpoint.pt", ["collector.total_frames=2560"],
                                          resume=True)
-    torch.testing.assert_close(resumed.reward_norm.returns, trainer.reward_norm.returns, rtol=0, atol=0)
-    torch.testing.assert_close(resumed.reward_norm.var, trainer.reward_norm.var, rtol=0, atol=0)
+    torch.testing.assert_close(resumed.parts.reward_norm.returns, trainer.parts.reward_norm.returns, rtol=0, atol=0)
+    torch.testing.assert_close(resumed.parts.reward_norm.var, trainer.parts.reward_norm.var, rtol=0, atol=0)
     resumed.train()
     assert resumed.frames == 2560

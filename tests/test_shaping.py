@@ -3,10 +3,10 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import VectorGymEnv, make_env, make_vector_env
-from pg_torchrl.trainer import Trainer
-from pg_torchrl.shaping import PotentialShaping, energy_potential, height_potential, make_potential
+from pg_torchrl.app.trainer import Trainer
+from pg_torchrl.envs.shaping import PotentialShaping, energy_potential, height_potential, make_potential
 
 
 def swing(td):
@@ -61,7 +61,7 @@ def test_trainer_shapes_the_training_reward_only(tmp_path):
 
 
 def test_shaping_is_refused_for_other_envs():
-    from pg_torchrl.config import ConfigError
+    from pg_torchrl.app.config import ConfigError
 
     with pytest.raises(ConfigError, match="env.shaping"):
         load_config(None, ["env.shaping=energy"])  # CartPole

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from pg_torchrl import cli
-from pg_torchrl.config import load_config
-from pg_torchrl.checkpoint import load_checkpoint, save_checkpoint
-from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
+from pg_torchrl.app import cli
+from pg_torchrl.app.config import load_config
+from pg_torchrl.app.checkpoint import load_checkpoint, save_checkpoint
+from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 from pg_torchrl.updates import NonFiniteLossError, gradient_step
 
 ROOT = Path(__file__).parent.parent
@@ -55,7 +55,7 @@ def test_cli_errors_exit_2(tmp_path, capsys):
 
 
 def test_console_script_is_installed():
-    out = subprocess.run([sys.executable, "-m", "pg_torchrl.cli", "--help"], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "pg_torchrl.app.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "train" in out.stdout
 
 
@@ -179,7 +179,7 @@ def test_interrupt_saves_a_resumable_checkpoint(tmp_path, monkeypatch, capsys):
     import signal
 
     from pg_torchrl import envs
-    from pg_torchrl.trainer import TrainingInterrupted
+    from pg_torchrl.app.trainer import TrainingInterrupted
 
     steps = {"n": 0}
     original_step = envs.VectorGymEnv._step
@@ -224,12 +224,12 @@ def test_observation_statistics_travel_with_the_checkpoint(tmp_path):
     trainer = Trainer(tiny(tmp_path, "env.normalize_obs=true", "seed=5"))
     trainer.train()
     # statistics that a refit from the same seed would not reproduce
-    trainer.obs_norm.loc.add_(1.0)
+    trainer.parts.obs_norm.loc.add_(1.0)
     trainer.checkpoint()
     restored, _ = trainer_from_checkpoint(tmp_path / "run" / "checkpoint.pt")
-    for norm in (restored.obs_norm, restored.eval_obs_norm):
-        torch.testing.assert_close(norm.loc, trainer.obs_norm.loc)
-        torch.testing.assert_close(norm.scale, trainer.obs_norm.scale)
+    for norm in (restored.parts.obs_norm, restored.parts.eval_obs_norm):
+        torch.testing.assert_close(norm.loc, trainer.parts.obs_norm.loc)
+        torch.testing.assert_close(norm.scale, trainer.parts.obs_norm.scale)
 
 
 def test_missing_tensorboard_is_a_clear_error(tmp_path, capsys):
@@ -285,8 +285,8 @@ def test_resume_keeps_carried_pieces_with_the_envs_and_refuses_a_splice(tmp_path
 
 
 def test_history_first_reach_and_finite_curve():
-    from pg_torchrl.trainer import History
-    from pg_torchrl.plotting import finite_curve
+    from pg_torchrl.app.trainer import History
+    from pg_torchrl.app.plotting import finite_curve
 
     h = History(eval_frames=[10, 20, 30], eval_return=[100.0, 480.0, 500.0], eval_std=[0, 0, 0])
     assert h.first_reach(475) == 20 and h.first_reach(501) is None

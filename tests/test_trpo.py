@@ -7,12 +7,12 @@ import torch
 from torch import distributions as d
 from torchrl.collectors import Collector
 
-from pg_torchrl.config import load_config
+from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic
 from pg_torchrl.objectives import ReinforceLoss, TRPOLoss
 from pg_torchrl.optim import flat_grad, trust_region_step
-from pg_torchrl.trainer import Trainer
+from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
 
 CONFIGS = Path(__file__).parent.parent / "configs"
@@ -108,7 +108,7 @@ def test_trpo_config_trains_and_logs_the_step(tmp_path):
 
 
 def test_npg_option_and_config_errors():
-    from pg_torchrl.config import ConfigError
+    from pg_torchrl.app.config import ConfigError
 
     load_config(CONFIGS / "trpo_cartpole.yaml", ["trpo.line_search=false"])
     with pytest.raises(ConfigError, match="trpo.max_kl"):

@@ -20,7 +20,7 @@ from pg_torchrl.value import RewardToGoEstimator
 def test_losses_estimators_and_updates_import_nothing_heavier():
     code = ("import sys, pg_torchrl.objectives, pg_torchrl.value, pg_torchrl.updates, pg_torchrl.optim; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('omegaconf', 'matplotlib', 'hydra') "
-            "or m in ('pg_torchrl.trainer', 'pg_torchrl.config', 'pg_torchrl.algorithms', 'pg_torchrl.cli')))")
+            "or m in ('pg_torchrl.app.trainer', 'pg_torchrl.app.config', 'pg_torchrl.app.algorithms', 'pg_torchrl.app.cli')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]", out
 
@@ -114,8 +114,8 @@ def test_gradient_step_defaults_to_the_optimizers_parameters():
 def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     """a2c.anneal_lr: the ``i``-th batch steps with lr₀ · (1 − (i + 1)·frames_per_batch / total) (SB3's
     progress_remaining after the rollout), both groups; off: constant."""
-    from pg_torchrl.config import load_config
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
 
     common = ["logger.backend=none", "logger.progress=false", "collector.total_frames=200", "eval.episodes=1"]
     seen = []

@@ -13,10 +13,10 @@ import psutil
 import pytest
 import torch
 
-from pg_torchrl.checkpoint import load_checkpoint
-from pg_torchrl.config import ConfigError, check_resume, load_config
-from pg_torchrl.reward_norm import RewardNormalization
-from pg_torchrl.trainer import Trainer, trainer_from_checkpoint
+from pg_torchrl.app.checkpoint import load_checkpoint
+from pg_torchrl.app.config import ConfigError, check_resume, load_config
+from pg_torchrl.envs.reward_norm import RewardNormalization
+from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 QUIET = ["logger.progress=false", "eval.episodes=3"]
@@ -109,9 +109,9 @@ def test_two_workers_layout_seeds_weight_sync_and_reward_normalization(tmp_path)
         raw.set(("next", "reward"), torch.ones_like(b["next", "reward"]))
         assert torch.equal(reference.apply_to_batch(raw)["next", "reward"], b["next", "reward"])
     assert not (batches[-1]["next", "reward"] == 1).all()
-    assert float(trainer.reward_norm.count) == pytest.approx(1e-4 + 4 * 4 * 6)  # 4 batches × 4 steps × 6 envs
+    assert float(trainer.parts.reward_norm.count) == pytest.approx(1e-4 + 4 * 4 * 6)  # 4 batches × 4 steps × 6 envs
     state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
-    assert torch.equal(state["reward_norm"]["count"], trainer.reward_norm.count)
+    assert torch.equal(state["reward_norm"]["count"], trainer.parts.reward_norm.count)
 
 
 @pytest.mark.slow
@@ -150,7 +150,7 @@ def test_reinforce_with_workers_ctrl_c_leaves_no_process_and_resumes(tmp_path):
     process group) saves a checkpoint and leaves no child process; the run then resumes (its parameters,
     optimizer, counters and logs continue; its envs restart: see README)."""
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "pg_torchrl.cli", "train", str(CONFIGS / "reinforce_cartpole.yaml"),
+    cmd = [sys.executable, "-m", "pg_torchrl.app.cli", "train", str(CONFIGS / "reinforce_cartpole.yaml"),
            "collector.num_workers=2", "collector.frames_per_batch=1600", "collector.total_frames=400000",
            "logger.checkpoint_interval=1",
            "eval.interval=0", f"logger.run_dir={tmp_path}", "logger.name=run", *QUIET]

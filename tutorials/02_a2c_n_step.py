@@ -90,11 +90,11 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from _common import eval_curves, fit_critic, key_equations, results_table, train_curves
 from _setup import QUIET, budget_and_output
-from pg_torchrl.config import TrainConfig, config_differences, apply_overrides, load_config
+from pg_torchrl.app.config import TrainConfig, config_differences, apply_overrides, load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.objectives import A2CLoss
-from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import plot_curves
+from pg_torchrl.app.trainer import History, Trainer
+from pg_torchrl.app.plotting import plot_curves
 from pg_torchrl.value import NStepEstimator, RewardToGoEstimator
 from pg_torchrl.value.functional import n_step_return, reward_to_go
 

@@ -32,7 +32,7 @@ Facts that shape the comparison (read these before the numbers):
 - MountainCar-v0 gives −1 per step until the car reaches x ≥ 0.5, with a 200-step time limit; "solved"
   is an average return ≥ −110. A policy that never reaches the flag sees a constant −200, so an
   unshaped policy gradient has no signal. We use ``env.shaping=height``: Φ(s) = 30 · (sin(3x) + 1) / 2,
-  the hill's height, 0 at the valley floor (``pg_torchrl.shaping``). The config
+  the hill's height, 0 at the valley floor (``pg_torchrl.envs.shaping``). The config
   ``configs/trpo_mountaincar.yaml`` ships with it, and the A2C and REINFORCE configs copy the ``env``
   section unchanged (the script asserts that it is identical in all three arms).
 - The 200-step time limit is a truncation, not a termination. There Φ(s_T) is not zeroed, and (7)
@@ -69,14 +69,14 @@ from torchrl.collectors import Collector
 
 from _common import eval_curves, eval_means_table, key_equations, results_table, train_curves
 from _setup import QUIET, budget_and_output
-from pg_torchrl.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
+from pg_torchrl.app.config import TrainConfig, apply_overrides, config_differences, load_config, to_dict
 from pg_torchrl.envs import make_env
 from pg_torchrl.objectives.functional import standardize
 from pg_torchrl.optim import trust_region_step
 from pg_torchrl.optim.trust_region import flat_grad
-from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import plot_curves
-from pg_torchrl.shaping import PotentialShaping, make_potential
+from pg_torchrl.app.trainer import History, Trainer
+from pg_torchrl.app.plotting import plot_curves
+from pg_torchrl.envs.shaping import PotentialShaping, make_potential
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {  # the three arms, in the seed's order

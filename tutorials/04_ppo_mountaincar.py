@@ -55,10 +55,10 @@ from torchrl.collectors import Collector
 
 from _common import eval_curves, eval_means_table, results_table
 from _setup import QUIET, budget_and_output
-from pg_torchrl.config import TrainConfig, apply_overrides, load_config, to_dict
+from pg_torchrl.app.config import TrainConfig, apply_overrides, load_config, to_dict
 from pg_torchrl.objectives.functional import importance_weighted_surrogate_loss, standardize
-from pg_torchrl.trainer import History, Trainer
-from pg_torchrl.plotting import plot_curves
+from pg_torchrl.app.trainer import History, Trainer
+from pg_torchrl.app.plotting import plot_curves
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {  # the four arms, in the seed's order

@@ -14,8 +14,8 @@ import torch
 
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_critic
-from pg_torchrl.plotting import finite_curve
-from pg_torchrl.trainer import History
+from pg_torchrl.app.plotting import finite_curve
+from pg_torchrl.app.trainer import History
 
 Runs = list[tuple[History, dict]]
 Curves = list[tuple[np.ndarray, np.ndarray]]  # one (env steps, returns) per seed, as plot_curves reads them

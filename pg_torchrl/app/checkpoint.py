@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from pg_torchrl._io import atomic_write
+from pg_torchrl.app._io import atomic_write
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint"]
 
@@ -88,3 +88,75 @@ def _load(path: Path):
     except Exception as err:  # a damaged archive: zip members, CRCs, storages
         first = (str(err).strip().splitlines() or [type(err).__name__])[0]
         raise CheckpointError(f"{path}: corrupted checkpoint ({type(err).__name__}: {first[:200]})") from None
+
+
+def run_state(trainer) -> dict:
+    """Everything the rest of ``trainer``'s run depends on, between two iterations: networks, the update
+    rule's state (optimizer, counter, carried episodes, β, ε), observation and reward statistics, every RNG
+    (Python, numpy, torch), the envs (a :class:`~pg_torchrl.envs.VectorGymEnv` in this process: the
+    gymnasium envs themselves, their episode counters and current observation), counters, the history and
+    the annealing anchor. Plain tensors, numbers, strings and bytes: it loads with
+    ``torch.load(weights_only=True)``."""
+    from torchrl.checkpoint import GlobalRNGState
+
+    from pg_torchrl.app.config import to_dict
+
+    t = trainer
+    env = t.vector_env
+    return {
+        "format_version": CHECKPOINT_FORMAT,
+        "actor": t.actor.state_dict(),
+        "critic": t.critic.state_dict() if t.critic is not None else None,
+        "obs_norm": t.parts.obs_norm.state_dict() if t.parts.obs_norm is not None else None,
+        "reward_norm": t.parts.reward_norm.state_dict() if t.parts.reward_norm is not None else None,
+        "update": t.update.state_dict(),
+        "config": to_dict(t.cfg),
+        "iteration": t.iteration,
+        "frames": t.frames,
+        "seconds": t.seconds,
+        "history": dict(t.history.__dict__),
+        "rng": GlobalRNGState().state_dict(),
+        "env": env.run_state() if env is not None and t.frames else None,
+        "schedule": {"start": t.schedule[0], "factor": t.schedule[1], "total_frames": t.cfg.collector.total_frames},
+    }
+
+
+def restore_run(trainer, state: dict, *, weights_only: bool = False) -> None:
+    """Put :func:`run_state`'s ``state`` back into ``trainer``: the networks and observation statistics;
+    unless ``weights_only``, also everything else, so that ``trainer.train()`` continues exactly where the
+    checkpoint was taken. An env that cannot restore its state (not a
+    :class:`~pg_torchrl.envs.VectorGymEnv` in this process) restarts from the config's seed, said on stderr."""
+    import math
+    import sys
+
+    from torchrl.checkpoint import GlobalRNGState
+
+    from pg_torchrl.app.evaluation import History
+
+    t, parts = trainer, trainer.parts
+    t.actor.load_state_dict(state["actor"])
+    if t.critic is not None:
+        if state["critic"] is None:
+            raise ValueError("the checkpoint has no critic but the config asks for one (model.critic)")
+        t.critic.load_state_dict(state["critic"])
+    if parts.obs_norm is not None and state["obs_norm"] is not None:
+        parts.obs_norm.load_state_dict(state["obs_norm"])
+        parts.eval_obs_norm.load_state_dict(state["obs_norm"])
+    if weights_only:
+        return
+    t.update.load_state_dict(state["update"])
+    if parts.reward_norm is not None and state.get("reward_norm") is not None:
+        parts.reward_norm.load_state_dict(state["reward_norm"])
+    t.iteration, t.frames = state["iteration"], state["frames"]
+    t.seconds = state.get("seconds", math.nan)  # NaN: a checkpoint from before training time was kept
+    t.history = History(**state["history"])
+    missing = len(t.history.eval_return) - len(t.history.eval_seconds)
+    t.history.eval_seconds = [math.nan] * missing + t.history.eval_seconds
+    GlobalRNGState().load_state_dict(state["rng"])
+    if state.get("env") is not None and t.vector_env is not None:
+        t.vector_env.set_run_state(state["env"])  # the collector's first reset continues the envs
+        t.env_restored = True
+    elif t.frames and t.in_process and t.vector_env is None:
+        print(f"notice: the env ({type(parts.env).__name__}) has no saved state: its envs restart from the "
+              f"config's seed ({t.cfg.seed}); the networks, optimizer and counters continue exactly", file=sys.stderr)
+    t.last_checkpoint = (t.frames, t.run_dir / "checkpoint.pt")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pg_torchrl._io import atomic_write
+from pg_torchrl.app._io import atomic_write
 
 
 def _pyplot():

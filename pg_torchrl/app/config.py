@@ -18,11 +18,11 @@ import gymnasium as gym
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from pg_torchrl.algorithms import ALGORITHMS, ESTIMATORS, sections
+from pg_torchrl.app.algorithms import ALGORITHMS, ESTIMATORS, sections
 from pg_torchrl.envs import BACKENDS, check_env_id, check_envpool_id
 from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, EXPLORATIONS, INITS
 from pg_torchrl.objectives.functional import CRITIC_LOSSES
-from pg_torchrl.shaping import POTENTIALS
+from pg_torchrl.envs.shaping import POTENTIALS
 from pg_torchrl.value.functional import WINDOWS
 
 __all__ = ["TrainConfig", "ConfigError", "load_config", "apply_overrides", "validate", "to_dict", "from_dict",
@@ -38,7 +38,10 @@ class ConfigError(ValueError):
 
 @dataclass
 class EnvConfig:
-    id: str = "CartPole-v1"  # gymnasium id
+    # a gymnasium id, or gymnasium's module:EnvId (the module, imported first, registers the env); null: the
+    # env is given to the Trainer in code (Trainer(cfg, env=...))
+    id: Optional[str] = "CartPole-v1"
+    kwargs: dict[str, Any] = field(default_factory=dict)  # gymnasium.make(id, **kwargs): the env's own arguments
     num_envs: int = 8  # envs stepped together by the collector
     backend: str = "vector"  # vector (one process) | serial | parallel | gym | envpool (see envs.make_env)
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
@@ -64,7 +67,7 @@ class CollectorConfig:
 
 @dataclass
 class EstimatorConfig:
-    name: str = next(iter(ESTIMATORS))  # a name of pg_torchrl.algorithms.ESTIMATORS (default: its first)
+    name: str = next(iter(ESTIMATORS))  # a name of pg_torchrl.app.algorithms.ESTIMATORS (default: its first)
     gamma: float = 0.99
     n: int = 5  # n_step horizon
     windows: str = "fixed"  # n_step: fixed (every step looks n ahead) | rollout (SB3's A2C: n-step segments)
@@ -127,7 +130,7 @@ class LoggerConfig:
 
 @dataclass
 class _CommonConfig:
-    algorithm: str = next(iter(ALGORITHMS))  # a name of pg_torchrl.algorithms.ALGORITHMS (default: its first)
+    algorithm: str = next(iter(ALGORITHMS))  # a name of pg_torchrl.app.algorithms.ALGORITHMS (default: its first)
     seed: int = 0
     device: str = "cpu"
     num_threads: int = 1  # torch intra-op threads (small nets: 1 is fastest on 2 cores)
@@ -272,10 +275,11 @@ def validate(cfg: TrainConfig) -> None:
     _check_run_dir(cfg.logger.run_dir)
     _require(cfg.env.shaping in ("none", *POTENTIALS), "env.shaping", cfg.env.shaping,
              f"one of {('none', *POTENTIALS)}")
-    _require(cfg.env.shaping == "none" or cfg.env.id.startswith("MountainCar"), "env.shaping", cfg.env.shaping,
+    _require(cfg.env.shaping == "none" or (cfg.env.id or "").rpartition(":")[2].startswith("MountainCar"),
+             "env.shaping", cfg.env.shaping,
              "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     _require(cfg.env.backend in BACKENDS, "env.backend", cfg.env.backend, f"one of {BACKENDS}")
-    if cfg.env.backend == "envpool":
+    if cfg.env.backend == "envpool" and cfg.env.id is not None:
         try:
             check_envpool_id(cfg.env.id)
         except (ImportError, ValueError) as err:
@@ -294,7 +298,12 @@ def validate(cfg: TrainConfig) -> None:
         algorithm.check(cfg, _require)
     _require(not ESTIMATORS[cfg.estimator.name].needs_critic or cfg.model.critic, "model.critic", cfg.model.critic,
              f"true: estimator {cfg.estimator.name!r} bootstraps from a learned V")
-    space = _check_env(cfg.env.id)
+    if cfg.env.id is None:  # the env comes from the caller: the trainer checks what it is given
+        given = "with env.id=null (the env is given to the Trainer in code, which builds it itself)"
+        _require(not cfg.env.kwargs, "env.kwargs", cfg.env.kwargs, f"empty {given}")
+        _require(cfg.env.backend == "vector", "env.backend", cfg.env.backend, f"'vector' {given}")
+        return
+    space = _check_env(cfg.env.id, cfg.env.kwargs)
     _require(cfg.model.exploration == "gaussian" or isinstance(space, gym.spaces.Box), "model.exploration",
              cfg.model.exploration, f"'gaussian' for env.id={cfg.env.id!r}: gSDE needs Box actions, not {space}")
 
@@ -359,16 +368,17 @@ def _check_device(device: str) -> None:
         raise ConfigError(f"device={device!r}: CUDA is not available on this machine")
 
 
-def _check_env(env_id: str) -> gym.Space:
+def _check_env(env_id: str, kwargs: dict) -> gym.Space:
     """``env_id``'s action space, after checking that the policies can serve it."""
     try:
         check_env_id(env_id)
     except ValueError as err:
         raise ConfigError(f"env.id: {err}") from None
     try:
-        env = gym.make(env_id)
+        env = gym.make(env_id, **kwargs)
     except Exception as err:
-        raise ConfigError(f"env.id={env_id!r}: gymnasium cannot build it: {err}") from None
+        what = f" with env.kwargs={dict(kwargs)!r}" if kwargs else ""
+        raise ConfigError(f"env.id={env_id!r}: gymnasium cannot build it{what}: {type(err).__name__}: {err}") from None
     space, obs_space = env.action_space, env.observation_space
     env.close()
     if not (isinstance(space, gym.spaces.Discrete) and space.start == 0) and not (

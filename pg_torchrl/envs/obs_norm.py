@@ -2,7 +2,7 @@
 TorchRL ``Transform``.
 
 Over every observation the training env returns from a step it keeps the running per-coordinate mean and
-variance (Chan et al.'s parallel update, as SB3's ``RunningMeanStd``; the count starts at ε_count = 1e-4 with
+variance (Chan et al.'s parallel update, :mod:`~pg_torchrl.envs.running_stats`; the count starts at ε_count = 1e-4 with
 mean 0 and variance 1), and it hands the policy and the critic
 
     (1) μ ← μ + δ·n/(N+n),   δ = x̄ − μ                       (x̄, s²: mean and variance of the n new rows)
@@ -27,6 +27,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
+
+from pg_torchrl.envs.running_stats import update_moments_
 
 __all__ = ["RunningObsNorm"]
 
@@ -72,16 +74,9 @@ class RunningObsNorm(Transform):
         twin.mean, twin.var, twin.count = self.mean, self.var, self.count  # shared, not copied
         return twin
 
-    @torch.no_grad()
     def update(self, obs: torch.Tensor) -> None:
         """Eqs. (1)–(2): merge the rows of ``obs`` (``[..., *shape]``) into (mean, var, count)."""
-        x = obs.reshape(-1, *self.mean.shape).to(torch.float64)
-        batch_mean, batch_var, n = x.mean(0), x.var(0, correction=0), x.shape[0]
-        delta, total = batch_mean - self.mean, self.count + n
-        m2 = self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total
-        self.mean.copy_(self.mean + delta * n / total)  # eq. (1)
-        self.var.copy_(m2 / total)  # eq. (2)
-        self.count.copy_(total)
+        update_moments_(self.mean, self.var, self.count, obs.reshape(-1, *self.mean.shape).to(torch.float64))
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         """Eq. (3), in the observation's dtype."""

@@ -14,8 +14,8 @@ import argparse
 import json
 import sys
 
-from pg_torchrl.checkpoint import CheckpointError
-from pg_torchrl.config import ConfigError, load_config
+from pg_torchrl.app.checkpoint import CheckpointError
+from pg_torchrl.app.config import ConfigError, load_config
 
 CHECKPOINT_HELP = "a run's checkpoint.pt, e.g. runs/<run>/checkpoint.pt"
 # the errors a user can fix (a config, a file, a missing extra): one line, exit code 2, no traceback
@@ -23,13 +23,13 @@ USER_ERRORS = (CheckpointError, ConfigError, FileNotFoundError, FileExistsError,
 
 
 def _train(args: argparse.Namespace) -> int:
-    from pg_torchrl.trainer import Trainer
+    from pg_torchrl.app.trainer import Trainer
 
     return _run(Trainer(load_config(args.config, args.overrides)))
 
 
 def _resume(args: argparse.Namespace) -> int:
-    from pg_torchrl.trainer import trainer_from_checkpoint
+    from pg_torchrl.app.trainer import trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, args.overrides, resume=True)
     print(f"resuming from iteration {state['iteration']} ({state['frames']} frames)", flush=True)
@@ -37,7 +37,7 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _run(trainer) -> int:
-    from pg_torchrl.trainer import TrainingInterrupted
+    from pg_torchrl.app.trainer import TrainingInterrupted
     from pg_torchrl.updates import NonFiniteLossError
 
     cfg = trainer.cfg
@@ -76,7 +76,7 @@ def _run(trainer) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pg_torchrl.trainer import evaluate, trainer_from_checkpoint
+    from pg_torchrl.app.trainer import evaluate, trainer_from_checkpoint
 
     trainer, state = trainer_from_checkpoint(args.checkpoint, [f"eval.episodes={args.episodes}"])
     # the evaluation seeds of training: the same weights and episodes give the numbers the run logged
@@ -102,9 +102,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pg_torchrl.checkpoint import load_checkpoint
-    from pg_torchrl.trainer import History
-    from pg_torchrl.plotting import plot_history
+    from pg_torchrl.app.checkpoint import load_checkpoint
+    from pg_torchrl.app.trainer import History
+    from pg_torchrl.app.plotting import plot_history
 
     state = load_checkpoint(args.checkpoint)
     if "history" not in state:
@@ -128,7 +128,7 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
-    from pg_torchrl.algorithms import ALGORITHMS
+    from pg_torchrl.app.algorithms import ALGORITHMS
 
     epilog = "algorithms (the config's algorithm: key):\n" + "\n".join(
         f"  {name:10s} {entry.summary}" for name, entry in ALGORITHMS.items())

@@ -5,7 +5,7 @@ Per sub-env ``i`` it keeps the running discounted return of the episode in progr
 and steps the running variance of those returns:
 
     (1) Rᵢ ← γ Rᵢ + rᵢ                                   (before the step's reward is scaled)
-    (2) Var[R] updated with the B values Rᵢ of this step (parallel Welford; count starts at ε_count = 1e-4)
+    (2) Var[R] updated with the B values Rᵢ of this step (:mod:`~pg_torchrl.envs.running_stats`; count starts at ε_count = 1e-4)
     (3) r̃ᵢ = clip(rᵢ / √(Var[R] + ε), −c, c)
     (4) Rᵢ ← 0 where the step ended the episode (done)
 
@@ -25,6 +25,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import Transform
+
+from pg_torchrl.envs.running_stats import update_moments_
 
 __all__ = ["RewardNormalization"]
 
@@ -55,15 +57,6 @@ class RewardNormalization(Transform):
         self.register_buffer("var", torch.ones((), dtype=torch.float64))
         self.register_buffer("count", torch.full((), 1e-4, dtype=torch.float64))
 
-    def _update(self, x: torch.Tensor) -> None:
-        """Eq. (2): merge the batch ``x`` into (mean, var, count) (Chan et al.'s parallel update)."""
-        batch_mean, batch_var, n = x.mean(), x.var(correction=0), x.numel()
-        delta, total = batch_mean - self.mean, self.count + n
-        m2 = self.var * self.count + batch_var * n + delta.pow(2) * self.count * n / total
-        self.mean.copy_(self.mean + delta * n / total)
-        self.var.copy_(m2 / total)
-        self.count.copy_(total)
-
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         reward = next_tensordict.get(self.reward_key)
         r = reward.reshape(-1).to(torch.float64)
@@ -71,7 +64,7 @@ class RewardNormalization(Transform):
             raise ValueError(f"RewardNormalization was built for {self.returns.numel()} envs, the reward has "
                              f"{r.numel()} entries")
         self.returns.mul_(self.gamma).add_(r)  # eq. (1)
-        self._update(self.returns)  # eq. (2)
+        update_moments_(self.mean, self.var, self.count, self.returns)  # eq. (2)
         scaled = (r / (self.var + self.epsilon).sqrt()).clamp(-self.clip, self.clip)  # eq. (3)
         next_tensordict.set(self.reward_key, scaled.to(reward.dtype).reshape(reward.shape))
         done = next_tensordict.get(self.done_key).reshape(-1)

@@ -1,0 +1,281 @@
+"""The on-policy loop: collect → estimate → update → log / evaluate / checkpoint.
+
+Read top to bottom, :meth:`Trainer.train` is the data flow of docs/architecture.md. The trainer reads the
+config once, at construction: its parts come from :mod:`~pg_torchrl.app.build` (or from the caller: an env,
+an actor, a critic of their own), and what differs between algorithms — the loss and how a batch becomes an
+update — from the registry (:mod:`pg_torchrl.app.algorithms`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.checkpoint import GlobalRNGState, StopOnSignal
+
+from pg_torchrl.app import logs
+from pg_torchrl.app._io import atomic_write
+from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator
+from pg_torchrl.app.build import EnvFactory, build_parts
+from pg_torchrl.app.checkpoint import load_checkpoint, restore_run, run_state, save_checkpoint
+from pg_torchrl.app.collectors import make_collector
+from pg_torchrl.app.config import TrainConfig, check_resume, to_dict
+from pg_torchrl.app.evaluation import History, evaluate
+from pg_torchrl.app.rundir import RunDir
+from pg_torchrl.envs import VectorGymEnv
+from pg_torchrl.models import reset_exploration_noise
+from pg_torchrl.updates import NonFiniteLossError, linear_schedule
+
+__all__ = ["Trainer", "History", "NonFiniteLossError", "TrainingInterrupted", "evaluate", "trainer_from_checkpoint"]
+
+
+class TrainingInterrupted(Exception):
+    """A first Ctrl-C / SIGTERM: the iteration in progress was finished and ``checkpoint`` (at ``frames``)
+    saved; ``pg-torchrl resume`` continues from it exactly."""
+
+    def __init__(self, signal: str, frames: int, checkpoint: Path):
+        super().__init__(f"{signal} at {frames} frames; checkpoint saved: {checkpoint}")
+        self.signal, self.frames, self.checkpoint = signal, frames, checkpoint
+
+
+class Trainer:
+    """Runs the data flow on a :class:`~pg_torchrl.app.config.TrainConfig`'s parts.
+
+    ``Trainer(cfg).train()`` returns a summary dict (final evaluation return, frames, paths). ``env`` (a
+    callable ``(num_envs, seed) -> torchrl.envs.EnvBase``), ``actor`` and ``critic`` replace the config's
+    env and networks (see :func:`~pg_torchrl.app.build.build_parts`). The run directory holds the logger
+    output, ``checkpoint.pt`` (atomic), ``config.yaml`` and ``learning_curve.png``.
+
+    ``run_dir``: where the run goes (default ``<logger.run_dir>/<logger.name or a unique name>``); a new run
+    refuses a directory that already holds one unless ``logger.overwrite``. ``existing_run``: the directory
+    of a checkpoint (resume, evaluate). ``lock`` (default: unless evaluating an existing run) holds a file
+    lock on the directory, refusing a second process. ``schedule``: ``(batch, factor)`` the annealing
+    continues from (a resumed run whose budget changed; see :func:`trainer_from_checkpoint`).
+    """
+
+    def __init__(self, cfg: TrainConfig, *, env: EnvFactory | None = None, actor=None, critic=None,
+                 run_dir: str | Path | None = None, existing_run: bool = False, lock: bool | None = None,
+                 schedule: tuple[int, float] = (0, 1.0)):
+        if critic is not None and not cfg.model.critic:  # a given critic is the run's critic
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, critic=True))
+        self.cfg = cfg
+        torch.set_num_threads(cfg.num_threads)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        self.dir = RunDir(cfg, run_dir, existing=existing_run)
+        self.run_dir = self.dir.path
+        self._wants_lock = lock if lock is not None else not existing_run
+        if self._wants_lock:
+            self.dir.lock()
+        self.eval_seed = cfg.seed + 10_000
+        self.parts = build_parts(cfg, env=env, actor=actor, critic=critic)
+        self.env, self.eval_env = self.parts.env, self.parts.eval_env
+        self.actor, self.critic = self.parts.actor, self.parts.critic
+        # the envs run in this process (self.env, exact resume) or in workers (self.env only gives the specs)
+        self.in_process = cfg.collector.num_workers == 1 and cfg.collector.backend == "local"
+        base = getattr(self.env, "base_env", self.env)
+        self.vector_env = base if isinstance(base, VectorGymEnv) and self.in_process else None  # saved state
+        algorithm = ALGORITHMS[cfg.algorithm]
+        self.estimator = make_estimator(cfg.estimator, self.critic)
+        self.loss = algorithm.loss(self.actor, self.critic, cfg).make_value_estimator(self.estimator)
+        self.schedule = schedule
+        c = cfg.collector
+        self.update = algorithm.update(self.loss, cfg, linear_schedule(c.frames_per_batch, c.total_frames,
+                                                                       start=schedule[0], factor=schedule[1]))
+        self.logger = logs.make_logger(cfg.logger.backend, self.run_dir)
+        self.history = History()
+        self.iteration = self.frames = 0
+        self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
+        self.last_checkpoint: tuple[int, Path] | None = None  # (frames, path) of the newest checkpoint on disk
+        self.env_restored = False  # a checkpoint's env state is armed for the collector's first reset
+
+    def state_dict(self) -> dict:
+        """Everything the rest of the run depends on (:func:`~pg_torchrl.app.checkpoint.run_state`)."""
+        return run_state(self)
+
+    def load_state_dict(self, state: dict, *, weights_only: bool = False) -> None:
+        """Restore the networks and observation statistics; unless ``weights_only``, also everything else."""
+        restore_run(self, state, weights_only=weights_only)
+
+    def close(self) -> None:
+        """Release the run directory's lock."""
+        self.dir.release()
+
+    def checkpoint(self) -> Path:
+        """Write ``checkpoint.pt`` atomically, after flushing the logs (a kill never leaves a checkpoint
+        ahead of its logs)."""
+        logs.flush(self.logger)
+        path = self.run_dir / "checkpoint.pt"
+        save_checkpoint(path, self.state_dict())
+        self.last_checkpoint = (self.frames, path)
+        return path
+
+    def evaluate(self) -> tuple[float, float]:
+        """Evaluate the current weights (the same episodes every time: a function of the weights) and
+        record it. Non-finite returns raise :class:`NonFiniteLossError`."""
+        returns = evaluate(self.actor, self.eval_env, seed=self.eval_seed)
+        if not np.isfinite(returns).all():
+            raise NonFiniteLossError(f"evaluation returns {returns.tolist()} on {self.cfg.env.id} at {self.frames} "
+                                     "frames are not finite")
+        mean, std = float(returns.mean()), float(returns.std())
+        self.history.record_eval(self.frames, mean, std, self.seconds)
+        logs.log_scalars(self.logger, {"eval/episode_return": mean, "eval/episode_return_std": std}, self.frames)
+        return mean, std
+
+    def train(self) -> dict:
+        """Run to ``collector.total_frames`` (from where a loaded checkpoint left off); returns a summary.
+        The run directory stays locked while it runs."""
+        if self._wants_lock and not self.dir.locked:
+            self.dir.lock()
+        try:
+            return self._train()
+        finally:
+            self.close()
+
+    def _train(self) -> dict:
+        cfg = self.cfg
+        atomic_write(self.run_dir / "config.yaml", lambda f: f.write(_yaml(to_dict(cfg)).encode()))
+        remaining = cfg.collector.total_frames - self.frames  # < total when resuming
+        if self.frames:
+            logs.cut_csv_logs(self.run_dir, self.frames)
+        if not self.env_restored:
+            self.update.start()  # the collector resets the envs: carried episodes can never finish
+        self.env_restored = False
+        rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
+        collector = make_collector(cfg, self.env, self.actor, frames=self.frames,
+                                   total_frames=max(remaining, cfg.collector.frames_per_batch),
+                                   make_worker_env=self.parts.make_worker_env)
+        GlobalRNGState().load_state_dict(rng)
+        # with workers, reward normalization runs here, on each batch (its statistics stay in the checkpoint)
+        batch_reward_norm = None if self.in_process else self.parts.reward_norm
+        reset_exploration_noise(self.actor)  # gSDE: fresh noise for each rollout, drawn at its first step
+        # The collector steps the very module we train when it runs in this process on this device: then
+        # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
+        # (docs/benchmarks.md, "The fast paths"). Workers hold their own copy: synced after every update.
+        sync_weights = not self.in_process or collector.policy is not self.actor
+        bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
+        bar.update(self.frames)
+        last_return = math.nan
+        update_seconds, start_frames, run_seconds = 0.0, self.frames, 0.0  # run_seconds: this call's share
+        start = tick = time.perf_counter()  # self.seconds counts collection and updates, not evaluations
+        # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
+        with StopOnSignal() as stop:
+            try:
+                for batch in collector if remaining > 0 else ():  # [B, T]; workers: [W·B, T], rows fixed
+                    if batch.batch_dims == 3:  # RayCollector stacks the workers' [B, T] batches
+                        batch = batch.reshape(-1, batch.shape[-1])
+                    if batch_reward_norm is not None:
+                        batch_reward_norm.apply_to_batch(batch)
+                    n = batch.numel()
+                    done = batch.get(("next", "done")).squeeze(-1)
+                    batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
+                    last_return = batch_return if done.any() else last_return
+                    t_update = time.perf_counter()
+                    logs_ = self.update(batch)
+                    reset_exploration_noise(self.actor)
+                    if sync_weights:
+                        collector.update_policy_weights_()
+                    self.iteration, self.frames = self.iteration + 1, self.frames + n
+                    now = time.perf_counter()
+                    update_seconds += now - t_update
+                    run_seconds += now - tick
+                    self.seconds += now - tick
+                    fps = (self.frames - start_frames) / run_seconds
+                    self.history.record_batch(self.frames, batch_return)  # NaN: no episode finished in it
+                    logs_.update({"train/episode_return": batch_return, "train/fps": fps})
+                    if self.iteration % cfg.logger.log_interval == 0:
+                        logs.log_scalars(self.logger, {k: v for k, v in logs_.items() if math.isfinite(v)},
+                                         self.frames)
+                    if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
+                        self.evaluate()
+                    if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
+                        self.checkpoint()
+                    bar.update(n)
+                    postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
+                    if self.history.eval_return:
+                        postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
+                    bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
+                    if stop.requested:
+                        raise TrainingInterrupted(stop.signal_name, self.frames, self.checkpoint())
+                    tick = time.perf_counter()
+            finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
+                # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
+                bar.close()
+                collector.shutdown()
+        train_seconds = time.perf_counter() - start
+        if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
+            eval_mean, eval_std = self.history.eval_return[-1], self.history.eval_std[-1]
+        else:
+            eval_mean, eval_std = self.evaluate()
+        ckpt = self.checkpoint()
+        png = self.plot()
+        return {
+            "eval_return": eval_mean,
+            "eval_return_std": eval_std,
+            "frames": self.frames,
+            "train_seconds": train_seconds,
+            "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
+            # training frames/s: collection and updates, evaluations and checkpoints excluded
+            "fps": (self.frames - start_frames) / max(run_seconds, 1e-9),
+            "run_dir": str(self.run_dir),
+            "checkpoint": str(ckpt),
+            "learning_curve": str(png),
+        }
+
+    def plot(self) -> Path:
+        from pg_torchrl.app.plotting import plot_history
+
+        path = self.run_dir / "learning_curve.png"
+        plot_history(self.history, title=f"{self.cfg.algorithm} / {self.cfg.estimator.name} on {self.cfg.env.id}",
+                     path=path)
+        return path
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="frames", disable=not enabled, dynamic_ncols=True)
+
+
+def _yaml(data: dict) -> str:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(OmegaConf.create(data))
+
+
+def trainer_from_checkpoint(
+    path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, resume: bool = False,
+    env: EnvFactory | None = None, actor=None, critic=None,
+) -> tuple[Trainer, dict]:
+    """Rebuild a Trainer from a checkpoint: its config (with ``key=value`` overrides, e.g.
+    ``eval.episodes=20`` or a larger ``collector.total_frames``), networks and observation statistics;
+    with ``resume=True`` also everything else, so that ``train()`` continues the run exactly, in the
+    checkpoint's directory (its logs cut back to the checkpoint). ``env``, ``actor``, ``critic``: a run
+    trained on parts of the caller's own gets them again (the networks' weights are loaded into them).
+
+    Budget rule on resume: a smaller ``collector.total_frames`` than the checkpoint's frames is refused; a
+    larger one continues the annealing from where it was: the factor the checkpoint's schedule had reached
+    decays linearly from there to 0 at the new end (no jump)."""
+    from pg_torchrl.app.config import apply_overrides, from_dict
+
+    state = load_checkpoint(path)
+    saved = from_dict(state["config"])
+    cfg = apply_overrides(saved, overrides)
+    schedule = (0, 1.0)
+    if resume:
+        check_resume(saved, cfg, state["frames"])
+        anchor = state["schedule"]
+        schedule = (anchor["start"], anchor["factor"])
+        if cfg.collector.total_frames != anchor["total_frames"] and state["iteration"]:
+            fpb = cfg.collector.frames_per_batch
+            before = linear_schedule(fpb, anchor["total_frames"], start=anchor["start"], factor=anchor["factor"])
+            schedule = (state["iteration"], before(state["iteration"] - 1))
+    else:
+        cfg.logger.backend = "none"
+    trainer = Trainer(cfg, env=env, actor=actor, critic=critic, run_dir=Path(path).parent, existing_run=True,
+                      lock=resume, schedule=schedule)
+    trainer.load_state_dict(state, weights_only=not resume)
+    return trainer, state

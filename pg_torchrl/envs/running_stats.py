@@ -1,0 +1,24 @@
+"""The running mean and variance that both normalizations keep (Chan et al.'s parallel update, as
+Stable-Baselines3's ``RunningMeanStd``).
+
+Merging n new rows with mean x̄ and variance s² into (μ, σ², N):
+
+    (1) μ ← μ + δ·n/(N+n),   δ = x̄ − μ
+    (2) σ² ← (σ²·N + s²·n + δ²·N·n/(N+n)) / (N+n),   N ← N + n
+"""
+from __future__ import annotations
+
+import torch
+
+__all__ = ["update_moments_"]
+
+
+@torch.no_grad()
+def update_moments_(mean: torch.Tensor, var: torch.Tensor, count: torch.Tensor, x: torch.Tensor) -> None:
+    """Eqs. (1)–(2) in place: merge the rows of ``x`` (``[n, *mean.shape]``) into ``(mean, var, count)``."""
+    batch_mean, batch_var, n = x.mean(0), x.var(0, correction=0), x.shape[0]
+    delta, total = batch_mean - mean, count + n
+    m2 = var * count + batch_var * n + delta.pow(2) * count * n / total
+    mean.copy_(mean + delta * n / total)  # eq. (1)
+    var.copy_(m2 / total)  # eq. (2)
+    count.copy_(total)

@@ -1,0 +1,258 @@
+"""A thin TorchRL ``EnvBase`` over gymnasium's vector envs.
+
+Why not ``GymEnv(num_envs=...)``: on a 2-core machine its subprocesses are the slowest way to batch envs
+(docs/benchmarks.md); the collector costs a roughly fixed time per step, so throughput comes from stepping
+many envs per call in one process. :class:`VectorGymEnv` steps a gymnasium ``VectorEnv`` — CartPole's
+numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other id — with autoreset disabled,
+so TorchRL's collector drives the (partial) resets as it does for any batched env, and ``terminated`` /
+``truncated`` are kept apart. It also keeps each episode's running true return and length
+(``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and ``StepCounter`` transforms write)
+in numpy, which is cheaper than the two transforms (docs/benchmarks.md, "The fast paths and what they were
+measured to save").
+"""
+from __future__ import annotations
+
+import importlib
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
+from pg_torchrl.envs.state import env_modules, physics_state, safe_unpickle, set_physics_state
+
+__all__ = ["VectorGymEnv", "make_vector_env", "check_env_id"]
+
+
+def check_env_id(env_id: str) -> None:
+    """Raise a ValueError naming ``env_id`` if gymnasium does not know it. gymnasium's ``module:EnvId`` form
+    imports ``module`` first (where the user's env registers itself), as ``gymnasium.make`` does."""
+    module, _, name = env_id.rpartition(":")
+    if module:
+        try:
+            importlib.import_module(module)
+        except Exception as err:  # the user's module: any error of its own, named
+            raise ValueError(f"env id {env_id!r}: its module {module!r} does not import "
+                             f"({type(err).__name__}: {err})") from None
+    if name not in gym.registry:
+        close = [k for k in gym.registry if k.split("-")[0].lower() == name.split("-")[0].lower()]
+        hint = f"; did you mean one of {close}?" if close else ""
+        where = f" (module {module!r} imported, but it registers no such id)" if module else ""
+        raise ValueError(f"unknown gymnasium env id {env_id!r}{where}{hint}")
+
+
+def make_vector_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
+    """A gymnasium vector env of ``num_envs`` copies with autoreset disabled (resets by ``reset_mask``)."""
+    check_env_id(env_id)
+    if env_id == "CartPole-v1" and not kwargs:
+        return MaskedResetCartPoleVectorEnv(num_envs=num_envs)
+    return gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode="sync",
+        vector_kwargs={"autoreset_mode": AutoresetMode.DISABLED},
+        **kwargs,
+    )
+
+
+def _space_to_spec(space: gym.Space, batch: tuple[int, ...], *, name: str):
+    if isinstance(space, gym.spaces.Discrete):
+        if space.start != 0:
+            raise ValueError(f"{name} space {space} starts at {space.start}; only Discrete(n) from 0 is supported")
+        return Categorical(int(space.n), shape=batch, dtype=torch.int64)
+    if isinstance(space, gym.spaces.Box):
+        shape = batch + tuple(space.shape)
+        dtype = torch.float32
+        if np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high)):
+            low = torch.as_tensor(space.low, dtype=dtype).expand(shape)
+            high = torch.as_tensor(space.high, dtype=dtype).expand(shape)
+            return Bounded(low, high, shape=shape, dtype=dtype)
+        return Unbounded(shape=shape, dtype=dtype)
+    raise ValueError(
+        f"{name} space {space} is not supported: the policies serve Discrete and Box spaces only"
+    )
+
+
+class VectorGymEnv(EnvBase):
+    """A batched TorchRL env over a gymnasium ``VectorEnv`` whose autoreset is disabled.
+
+    Batch size ``[num_envs]``; keys ``"observation"``, ``"action"``, ``("next", "reward")`` ``[N, 1]``,
+    ``done`` = ``terminated | truncated``, ``terminated``, ``truncated`` ``[N, 1]``, and the episode's
+    running true return ``"episode_reward"`` (float ``[N, 1]``, including the step's reward) and length
+    ``"step_count"`` (int64 ``[N, 1]``), both 0 after a reset. Partial resets (the ``"_reset"`` mask the
+    collector passes) map onto ``reset(options={"reset_mask": mask})``.
+
+    Args:
+        vec_env: e.g. from :func:`make_vector_env`.
+        clip_actions: continuous actions reach the env clipped to its box (the batch keeps the sampled
+            action, whose log-probability the losses use); ``False``: as they are.
+    """
+
+    def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu",
+                 clip_actions: bool = True):
+        mode = vec_env.metadata.get("autoreset_mode")
+        if mode != AutoresetMode.DISABLED:
+            raise ValueError(
+                f"VectorGymEnv needs a vector env with autoreset_mode=DISABLED, got {mode}; "
+                "build it with make_vector_env()"
+            )
+        n = vec_env.num_envs
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        self.vec_env = vec_env
+        self.observation_spec = Composite(
+            observation=_space_to_spec(vec_env.single_observation_space, (n,), name="observation"),
+            episode_reward=Unbounded(shape=(n, 1), dtype=torch.float32),
+            step_count=Unbounded(shape=(n, 1), dtype=torch.int64),
+            shape=(n,),
+        )
+        self.action_spec = _space_to_spec(vec_env.single_action_space, (n,), name="action")
+        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32)
+        flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(n,))
+        self._seed: int | None = None
+        self._return = np.zeros(n, dtype=np.float64)
+        self._length = np.zeros(n, dtype=np.int64)
+        self._last_obs: np.ndarray | None = None  # what the envs show now (after any reset): resume needs it
+        self._restore: dict | None = None  # a saved run state the next full reset returns (see set_run_state)
+        self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
+        space = vec_env.single_action_space
+        # continuous actions clipped to the box before the env sees them (an unsquashed Normal sample may
+        # leave it); the batch keeps the sampled action, whose log-probability the losses use
+        self._bounds = None if self._discrete or not clip_actions else (space.low, space.high)
+
+    def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
+        te = torch.as_tensor(terminated, dtype=torch.bool).reshape(-1, 1)
+        tr = torch.as_tensor(truncated, dtype=torch.bool).reshape(-1, 1)
+        return {"done": te | tr, "terminated": te, "truncated": tr}
+
+    def _obs(self, obs: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+
+    def _episode_stats(self) -> dict[str, torch.Tensor]:
+        return {
+            "episode_reward": torch.as_tensor(self._return, dtype=torch.float32).reshape(-1, 1),
+            "step_count": torch.as_tensor(self._length).reshape(-1, 1).clone(),
+        }
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None and self._restore is not None:
+            obs = self._load_run_state(self._restore)
+        elif mask is None or self._seed is not None:
+            obs, _ = self.vec_env.reset(seed=self._seed)
+            self._seed = None
+            self._return[:] = 0.0
+            self._length[:] = 0
+        else:
+            mask = mask.reshape(-1).cpu().numpy()
+            obs, _ = self.vec_env.reset(options={"reset_mask": mask})
+            self._return[mask] = 0.0
+            self._length[mask] = 0
+        self._last_obs = obs
+        zeros = np.zeros(self.batch_size[0], dtype=bool)
+        return TensorDict(
+            {"observation": self._obs(obs), **self._flags(zeros, zeros), **self._episode_stats()},
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy()
+        if self._bounds is not None:
+            action = np.clip(action, *self._bounds).astype(self.vec_env.single_action_space.dtype, copy=False)
+        elif not self._discrete:
+            action = action.astype(self.vec_env.single_action_space.dtype, copy=False)
+        obs, reward, terminated, truncated, _ = self.vec_env.step(action)
+        self._last_obs = obs
+        self._return += reward
+        self._length += 1
+        return TensorDict(
+            {
+                "observation": self._obs(obs),
+                "reward": torch.as_tensor(reward, dtype=torch.float32).reshape(-1, 1),
+                **self._flags(terminated, truncated),
+                **self._episode_stats(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """``EnvBase.step_and_maybe_reset`` without its generic machinery: step, write ``"next"``, build the
+        next root (the input's root entries updated with the next observation, flags and episode
+        statistics) and reset the done sub-envs in place. The same outputs as the stock method (tested
+        against it: tests/test_envs.py); faster (docs/benchmarks.md, "The fast paths"). Falls back to the
+        stock method when hooks, compilation or native autoreset are in play."""
+        if generic_step_needed(self) or self.run_type_checks or \
+                tensordict.device != self.device or "next" in tensordict.keys() or "_step" in tensordict.keys():
+            return super().step_and_maybe_reset(tensordict)
+        next_td = self._step(tensordict)
+        tensordict.set("next", next_td)
+        root = tensordict.exclude("next")
+        root.update(next_td.exclude("reward"))
+        done = next_td.get("done")
+        if done.any():
+            fresh = self._reset(TensorDict({"_reset": done}, batch_size=self.batch_size, device=self.device))
+            if done.all():  # as EnvBase: a full reset updates the root, other keys kept
+                root.update(fresh)
+            else:  # as EnvBase's partial reset: reset rows take the reset values, other root keys 0 there
+                rows = done.reshape(-1)  # (every key of `fresh` is in `root`: both hold the next step's keys)
+                for key in root.keys(True, True):
+                    old, new = root.get(key), fresh.get(key, None)
+                    new = torch.zeros((), dtype=old.dtype) if new is None else new
+                    root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
+        return tensordict, root
+
+    def run_state(self) -> dict:
+        """What the envs' future depends on, between two steps: the gymnasium envs pickled (their physical
+        state, step counters and generators: gymnasium's classic-control envs pickle; MuJoCo envs do not, so their
+        simulations and generators are saved beside them: :func:`physics_state`), the running episode
+        returns and lengths, and the current observation. Tensors, ints and ``bytes`` only (a
+        ``torch.load(weights_only=True)`` checkpoint can hold it)."""
+        if self._last_obs is None:
+            raise RuntimeError("run_state() before the first reset: there is no state to save yet")
+        envs = getattr(self.vec_env, "envs", None)  # SyncVectorEnv: its sub-envs (it holds a local function)
+        return {
+            "envs": pickle.dumps(self.vec_env if envs is None else envs),
+            "physics": None if envs is None else physics_state(envs),  # MuJoCo: the simulations themselves
+            "return": torch.from_numpy(self._return.copy()),
+            "length": torch.from_numpy(self._length.copy()),
+            "observation": torch.from_numpy(np.array(self._last_obs, copy=True)),
+            "seed": self._seed,
+        }
+
+    def set_run_state(self, state: dict) -> None:
+        """Arm a :meth:`run_state` for the next full reset, which then returns the saved observation instead
+        of resetting: a collector built afterwards continues the envs exactly where they were. The gymnasium
+        envs are unpickled with an allow-list: gymnasium and numpy classes, and those of the modules this
+        env's own classes come from (a user's env module, which building the env already imported)."""
+        self._restore = state
+
+    def _load_run_state(self, state: dict) -> np.ndarray:
+        current = getattr(self.vec_env, "envs", [self.vec_env])
+        envs = safe_unpickle(state["envs"], trusted=env_modules(current))  # + the user's env module
+        if hasattr(self.vec_env, "envs"):
+            if not isinstance(envs, list) or len(envs) != len(self.vec_env.envs):
+                raise ValueError(f"the saved envs do not match this env ({len(self.vec_env.envs)} sub-envs)")
+            self.vec_env.envs = envs
+            if state.get("physics") is not None:
+                set_physics_state(envs, state["physics"])
+        else:
+            if type(envs) is not type(self.vec_env) or envs.num_envs != self.vec_env.num_envs:
+                raise ValueError(f"the saved envs ({type(envs).__name__}) do not match this env")
+            self.vec_env = envs
+        self._return[:] = state["return"].numpy()
+        self._length[:] = state["length"].numpy()
+        self._seed, self._restore = state["seed"], None
+        return state["observation"].numpy()
+
+    def _set_seed(self, seed: int | None) -> None:
+        # seeds the next full reset; gymnasium derives one seed per sub-env from it
+        self._seed = seed
+        if seed is not None:
+            self.vec_env.action_space.seed(seed)
