@@ -80,7 +80,7 @@ def test_unbiased(estimator, gamma, loss):
 
 
 @pytest.mark.parametrize("estimator, gamma", [
-    ("reward_to_go", 0.9),  # drops the γᵗ weight (DESIGN.md): not ∇J for γ < 1
+    ("reward_to_go", 0.9),  # drops the γᵗ weight (docs/architecture.md): not ∇J for γ < 1
     ("reward_to_go+critic", 0.9),
     ("n_step_2+critic", 1.0),  # bootstraps from an arbitrary critic
 ])

@@ -144,3 +144,17 @@ def test_the_library_imports_no_application():
             "bad = sorted(m for m in sys.modules if m.startswith('pg_torchrl.app') or m == 'omegaconf'); "
             "assert not bad, bad; import pg_torchrl; assert pg_torchrl.Trainer.__module__ == 'pg_torchrl.app.trainer'")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_readme_own_env_example_runs(tmp_path, monkeypatch, capsys):
+    import re
+
+    readme = (HERE.parent / "README.md").read_text()
+    (code,) = [b for b in re.findall(r"```python\n(.*?)```", readme, flags=re.S) if "Trainer(cfg, env=" in b]
+    small = code.replace('"collector.total_frames=20480"', ", ".join(f'"{o}"' for o in [
+        *TINY, "collector.total_frames=512", f"logger.run_dir={tmp_path}"])).replace("total_frames=40960",
+                                                                                    "total_frames=768")
+    assert small.count("512") == 1 and "768" in small
+    monkeypatch.chdir(HERE.parent)
+    exec(compile(small, "README.md", "exec"), {})
+    assert "own env:" in capsys.readouterr().out

@@ -170,7 +170,7 @@ def test_reward_to_go_is_unbiased_at_gamma_one():
 
 
 def test_reward_to_go_is_biased_for_gamma_below_one():
-    # Σₜ ∇log π Gₜ drops the γᵗ weight: not the gradient of the discounted objective (DESIGN.md)
+    # Σₜ ∇log π Gₜ drops the γᵗ weight: not the gradient of the discounted objective (docs/architecture.md)
     grad_J, expected = exact_and_expected_gradient(RewardToGoEstimator(gamma=0.7), 0.7)
     assert (expected - grad_J).abs().max() > 1e-2
 

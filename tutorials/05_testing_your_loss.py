@@ -206,7 +206,7 @@ def unbiasedness(budget: Budget) -> list[Row]:
     expected = ["rejected", "passes", "rejected", "passes"]
     assert [r.verdict for r in rows] == expected, [r.verdict for r in rows]
     print("\nΨₜ = rₜ ignores how aₜ changes later rewards (eq. 3). The reward-to-go is right at γ = 1 and drops the "
-          "γᵗ weight of the discounted objective below it (DESIGN.md); weighting step t by γᵗ restores it.\n")
+          "γᵗ weight of the discounted objective below it (docs/architecture.md); weighting step t by γᵗ restores it.\n")
     return rows
 
 

@@ -43,25 +43,7 @@ class TabularMDP:
     """
 
     def __init__(self, transition: Tensor, reward: Tensor, initial: Tensor, horizon: int, gamma: float):
-        transition = torch.as_tensor(transition, dtype=torch.float64)
-        reward = torch.as_tensor(reward, dtype=torch.float64)
-        initial = torch.as_tensor(initial, dtype=torch.float64)
-        if transition.ndim != 3 or transition.shape[0] != transition.shape[2]:
-            raise ValueError(f"transition must have shape [S, A, S], got {list(transition.shape)}")
-        S, A = transition.shape[:2]
-        if reward.shape != (S, A):
-            raise ValueError(f"reward must have shape [S, A] = {[S, A]}, got {list(reward.shape)}")
-        if initial.shape != (S,):
-            raise ValueError(f"initial must have shape [S] = {[S]}, got {list(initial.shape)}")
-        if not torch.isfinite(reward).all():
-            raise ValueError("reward must be finite")
-        _check_distribution("transition[s, a]", transition)
-        _check_distribution("initial", initial)
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
-        if not 0.0 <= float(gamma) <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        self.transition, self.reward, self.initial = transition, reward, initial
+        self.transition, self.reward, self.initial = _checked(transition, reward, initial, horizon, gamma)
         self.horizon, self.gamma = horizon, float(gamma)
 
     @classmethod
@@ -186,6 +168,30 @@ class TabularMDP:
         return td
 
 
+def _checked(transition, reward, initial, horizon: int, gamma: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The MDP's tensors as float64, after checking their shapes, that they are distributions where they must
+    be, and ``horizon`` and ``gamma``."""
+    transition = torch.as_tensor(transition, dtype=torch.float64)
+    reward = torch.as_tensor(reward, dtype=torch.float64)
+    initial = torch.as_tensor(initial, dtype=torch.float64)
+    if transition.ndim != 3 or transition.shape[0] != transition.shape[2]:
+        raise ValueError(f"transition must have shape [S, A, S], got {list(transition.shape)}")
+    S, A = transition.shape[:2]
+    if reward.shape != (S, A):
+        raise ValueError(f"reward must have shape [S, A] = {[S, A]}, got {list(reward.shape)}")
+    if initial.shape != (S,):
+        raise ValueError(f"initial must have shape [S] = {[S]}, got {list(initial.shape)}")
+    if not torch.isfinite(reward).all():
+        raise ValueError("reward must be finite")
+    _check_distribution("transition[s, a]", transition)
+    _check_distribution("initial", initial)
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+    if not 0.0 <= float(gamma) <= 1.0:
+        raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+    return transition, reward, initial
+
+
 def _check_distribution(name: str, p: Tensor) -> None:
     if (p < 0).any() or not torch.isfinite(p).all():
         raise ValueError(f"{name} must be a probability distribution: it has negative or non-finite entries")
@@ -195,6 +201,3 @@ def _check_distribution(name: str, p: Tensor) -> None:
         idx = [int(i) for i in bad.nonzero()[0]]
         raise ValueError(f"{name} must sum to 1 over the last dim; at index {idx} it sums to "
                          f"{float(total[tuple(idx)]):.6g}")
-
-
-# ---- assert_unbiased_gradient ---------------------------------------------------------------------------
