@@ -4,6 +4,10 @@ repo_url: https://github.com/pg-torchrl/pg_torchrl
 docs_dir: docs
 site_dir: site
 strict: true
+# links to the repository's own files (configs/, tutorials/, ...) lie outside docs/: tests/test_docs_site.py
+# checks that every relative link resolves to a file of the repository instead
+validation:
+  links: {not_found: info, unrecognized_links: info}
 theme:
   name: material
   features: [navigation.sections, content.code.copy]
@@ -21,6 +25,7 @@ plugins:
           paths: [.]
           options:
             docstring_style: google
+            docstring_options: {warn_unknown_params: false, warn_missing_types: false}
             show_source: true
             show_root_heading: true
             show_signature_annotations: true

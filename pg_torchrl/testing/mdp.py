@@ -32,7 +32,7 @@ class TabularMDP:
     The tensors are kept (as float64) under the attributes of those names. Observations are one-hot
     ``[S]`` float vectors under ``"observation"``; actions are indices.
 
-    Example:
+    Examples:
         >>> mdp = TabularMDP.random(n_states=3, n_actions=2, horizon=4, gamma=0.9, seed=0)
         >>> actor = mdp.actor()
         >>> batch = mdp.sample(actor, episodes=8, seed=0)
