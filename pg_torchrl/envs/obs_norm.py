@@ -28,6 +28,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
+from pg_torchrl._checks import check_number
 from pg_torchrl.envs.running_stats import update_moments_
 
 __all__ = ["RunningObsNorm"]
@@ -47,8 +48,8 @@ class RunningObsNorm(Transform):
     def __init__(self, shape, *, clip: float = 10.0, epsilon: float = 1e-8, update: bool = True,
                  in_keys=("observation",)):
         super().__init__(in_keys=list(in_keys), out_keys=list(in_keys))
-        if not clip > 0 or not epsilon > 0:
-            raise ValueError(f"clip and epsilon must be > 0, got {clip} and {epsilon}")
+        check_number("clip", clip, low=0, low_open=True)
+        check_number("epsilon", epsilon, low=0, low_open=True)
         self.clip, self.epsilon, self.update_stats = float(clip), float(epsilon), bool(update)
         shape = torch.Size(shape)
         # float64 statistics, as SB3's RunningMeanStd; the count starts at 1e-4 as SB3's does

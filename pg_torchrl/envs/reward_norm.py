@@ -26,7 +26,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import Transform
 
+from pg_torchrl._checks import check_int, check_number
 from pg_torchrl.envs.running_stats import update_moments_
+from pg_torchrl.value.functional import check_gamma
 
 __all__ = ["RewardNormalization"]
 
@@ -45,10 +47,10 @@ class RewardNormalization(Transform):
     def __init__(self, *, gamma: float, num_envs: int, clip: float = 10.0, epsilon: float = 1e-8,
                  reward_key="reward", done_key="done"):
         super().__init__(in_keys=[reward_key], out_keys=[reward_key])
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
-        if not clip > 0 or not epsilon > 0:
-            raise ValueError(f"clip and epsilon must be > 0, got {clip} and {epsilon}")
+        check_gamma(gamma)
+        check_number("clip", clip, low=0, low_open=True)
+        check_number("epsilon", epsilon, low=0, low_open=True)
+        check_int("num_envs", num_envs, low=1)
         self.gamma, self.clip, self.epsilon = float(gamma), float(clip), float(epsilon)
         self.reward_key, self.done_key = reward_key, done_key
         # float64 statistics, as SB3's RunningMeanStd; the count starts at 1e-4 as SB3's does

@@ -30,6 +30,8 @@ from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.envs import Transform
 
+from pg_torchrl.value.functional import check_gamma
+
 __all__ = ["PotentialShaping", "POTENTIALS", "make_potential"]
 
 _G = 0.0025  # MountainCar's gravity term
@@ -71,8 +73,7 @@ class PotentialShaping(Transform):
     def __init__(self, potential: Callable[[Tensor], Tensor], *, gamma: float, zero_at_termination: bool = True,
                  observation_key="observation", reward_key="reward"):
         super().__init__(in_keys=[reward_key], out_keys=[reward_key])
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {gamma}")
+        check_gamma(gamma)
         self.potential, self.gamma = potential, float(gamma)
         self.zero_at_termination = zero_at_termination
         self.observation_key, self.reward_key = observation_key, reward_key

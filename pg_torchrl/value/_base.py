@@ -9,7 +9,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives.value import ValueEstimatorBase
 
-from pg_torchrl.value.functional import _check_gamma
+from pg_torchrl.value.functional import check_gamma
 
 
 class ReturnEstimatorBase(ValueEstimatorBase):
@@ -32,7 +32,7 @@ class ReturnEstimatorBase(ValueEstimatorBase):
         device: torch.device | None = None,
     ):
         super().__init__(value_network=value_network, device=device)
-        _check_gamma(gamma)
+        check_gamma(gamma)
         # float64: the kernels scan in float64, a float32 γ would cost digits over long horizons
         self.register_buffer("gamma", torch.tensor(float(gamma), dtype=torch.float64, device=self._device))
         self.time_dim = time_dim

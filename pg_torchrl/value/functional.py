@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["reward_to_go", "full_return", "n_step_return", "WINDOWS"]
+__all__ = ["reward_to_go", "full_return", "n_step_return", "check_gamma", "WINDOWS"]
 
 
 def _check_inputs(reward: Tensor, time_dim: int, **others: Tensor) -> None:
@@ -45,14 +45,17 @@ def _check_inputs(reward: Tensor, time_dim: int, **others: Tensor) -> None:
             )
 
 
-def _check_gamma(gamma: float | Tensor) -> float | Tensor:
-    """A discount in [0, 1]: a Python number or a 0-dim tensor."""
+def check_gamma(gamma: float | Tensor) -> float | Tensor:
+    """A discount in [0, 1]: a Python number or a 0-dim tensor; otherwise a ``ValueError`` naming ``gamma``.
+    The one γ check: every constructor that takes a discount (estimators, reward normalization, shaping)
+    calls it. Returns ``gamma``."""
     if torch.is_tensor(gamma):
         if gamma.ndim != 0:
             raise ValueError(f"gamma must be a scalar (a number or a 0-dim tensor), got shape {tuple(gamma.shape)}")
+    try:
         value = float(gamma)
-    else:
-        value = float(gamma)
+    except (TypeError, ValueError):
+        raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}") from None
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"gamma must lie in [0, 1], got {value}")
     return gamma
@@ -120,7 +123,7 @@ def reward_to_go(reward: Tensor, done: Tensor, gamma: float | Tensor, *, time_di
         ``[*B, T, 1]`` tensor of ``Gₜ``.
     """
     _check_inputs(reward, time_dim, done=done)
-    _check_gamma(gamma)
+    check_gamma(gamma)
     r = _to_last(reward, time_dim).to(torch.float64)
     carry = gamma * (~_to_last(done, time_dim).bool()).to(r.dtype)
     return _to_last(_window_sum(r, carry, r.shape[-1]), time_dim).to(_out_dtype(reward))
@@ -184,7 +187,7 @@ def n_step_return(
     _check_inputs(
         reward, time_dim, next_state_value=next_state_value, done=done, terminated=terminated
     )
-    _check_gamma(gamma)
+    check_gamma(gamma)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if windows not in WINDOWS:
