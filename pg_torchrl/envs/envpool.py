@@ -10,6 +10,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, MultiThreadedEnv
 
 from pg_torchrl.envs.compat import envpool_pool
+from pg_torchrl.envs.vector import CLIP_ACTIONS
 
 __all__ = ["EnvpoolEnv", "check_envpool_id"]
 
@@ -41,7 +42,7 @@ class EnvpoolEnv(MultiThreadedEnv):
     at construction only); sub-env ``i`` gets envpool's seed ``seed + i``.
     """
 
-    clip_actions = True  # continuous actions reach envpool clipped to the box (make_env sets it per policy)
+    clip_actions = CLIP_ACTIONS  # continuous actions reach envpool clipped to the box (make_env sets it per policy)
 
     def _make_specs(self, env) -> None:
         from torchrl.envs.libs.gym import set_gym_backend

@@ -8,8 +8,9 @@ import torch
 from torchrl.data import Bounded
 from torchrl.envs import Compose, EnvBase, ObservationNorm, Transform, TransformedEnv
 
+from pg_torchrl._checks import check_bool, check_int
 from pg_torchrl.envs.envpool import EnvpoolEnv, check_envpool_id
-from pg_torchrl.envs.vector import VectorGymEnv, check_env_id, make_vector_env
+from pg_torchrl.envs.vector import CLIP_ACTIONS, VectorGymEnv, check_env_id, make_vector_env
 
 __all__ = ["ClipAction", "BACKENDS", "make_env", "add_run_transforms", "fit_obs_norm"]
 
@@ -39,7 +40,7 @@ def make_env(
     reward_norm: Transform | None = None,
     backend: str = "vector",
     device: str | torch.device = "cpu",
-    clip_actions: bool = False,
+    clip_actions: bool = CLIP_ACTIONS,
     gym_kwargs: dict | None = None,
 ) -> EnvBase:
     """``num_envs`` copies of ``env_id`` (``gymnasium.make(env_id, **gym_kwargs)``; gymnasium's
@@ -61,8 +62,8 @@ def make_env(
     The last four get ``StepCounter`` and ``RewardSum`` to provide ``"step_count"`` and
     ``"episode_reward"`` as :class:`VectorGymEnv` does.
 
-    ``clip_actions`` (Box actions; the ``normal_clipped`` policy): the env receives the action clipped to its
-    box, on every backend (:class:`VectorGymEnv`'s and :class:`EnvpoolEnv`'s own clip, :class:`ClipAction` on
+    ``clip_actions`` (Box actions; default True, :data:`~pg_torchrl.envs.vector.CLIP_ACTIONS`): the env
+    receives the action clipped to its box, on every backend (:class:`VectorGymEnv`'s and :class:`EnvpoolEnv`'s own clip, :class:`ClipAction` on
     TorchRL's); the batch
     keeps the sample. Otherwise the env receives the sample as it is (gymnasium's classic-control and MuJoCo
     envs then apply their own bounds, but MountainCarContinuous and MuJoCo charge their action cost on the
@@ -71,6 +72,8 @@ def make_env(
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     check_env_id(env_id)
+    check_int("num_envs", num_envs, low=1)
+    check_bool("clip_actions", clip_actions)
     gym_kwargs = dict(gym_kwargs or {})
     if backend == "vector":
         env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs, **gym_kwargs), device=device,
@@ -98,7 +101,7 @@ def make_env(
 
 
 def add_run_transforms(env: EnvBase, *, reward_shaping: Transform | None = None, reward_norm: Transform | None = None,
-                       obs_norm: Transform | None = None, clip_actions: bool = False) -> EnvBase:
+                       obs_norm: Transform | None = None, clip_actions: bool = CLIP_ACTIONS) -> EnvBase:
     """``env`` with what a run needs of it, as a ``TransformedEnv`` when anything is added: ``StepCounter``
     and ``RewardSum`` when it does not write ``"step_count"`` / ``"episode_reward"`` itself (so
     ``"episode_reward"`` is the true return), :class:`ClipAction` when ``clip_actions`` and its actions are a

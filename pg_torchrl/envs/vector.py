@@ -23,10 +23,16 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from pg_torchrl._checks import check_bool, check_int
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
 from pg_torchrl.envs.state import env_modules, physics_state, safe_unpickle, set_physics_state
 
-__all__ = ["VectorGymEnv", "make_vector_env", "check_env_id"]
+__all__ = ["VectorGymEnv", "make_vector_env", "check_env_id", "CLIP_ACTIONS"]
+
+# The one default of ``clip_actions`` (VectorGymEnv, EnvpoolEnv, make_env, add_run_transforms): continuous
+# actions reach the env clipped to its box. A sample outside the box (an unsquashed Normal's) is then never
+# charged an action cost the env could not apply; a TanhNormal's samples are inside it anyway.
+CLIP_ACTIONS = True
 
 
 def check_env_id(env_id: str) -> None:
@@ -49,6 +55,7 @@ def check_env_id(env_id: str) -> None:
 def make_vector_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
     """A gymnasium vector env of ``num_envs`` copies with autoreset disabled (resets by ``reset_mask``)."""
     check_env_id(env_id)
+    check_int("num_envs", num_envs, low=1)
     if env_id == "CartPole-v1" and not kwargs:
         return MaskedResetCartPoleVectorEnv(num_envs=num_envs)
     return gym.make_vec(
@@ -90,11 +97,13 @@ class VectorGymEnv(EnvBase):
     Args:
         vec_env: e.g. from :func:`make_vector_env`.
         clip_actions: continuous actions reach the env clipped to its box (the batch keeps the sampled
-            action, whose log-probability the losses use); ``False``: as they are.
+            action, whose log-probability the losses use); ``False``: as they are. Default
+            :data:`CLIP_ACTIONS` (True).
     """
 
     def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu",
-                 clip_actions: bool = True):
+                 clip_actions: bool = CLIP_ACTIONS):
+        check_bool("clip_actions", clip_actions)
         mode = vec_env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.DISABLED:
             raise ValueError(
