@@ -24,6 +24,8 @@ from torchrl.envs import EnvBase
 from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.modules.distributions.utils import sample_and_log_prob
 
+from pg_torchrl._checks import check_bool, check_choice, check_int, check_number
+
 __all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "PolicyActor", "GSDEHead", "GSDEActor",
            "reset_exploration_noise", "ACTIVATIONS", "INITS", "CONTINUOUS_DISTRIBUTIONS", "EXPLORATIONS"]
 
@@ -38,6 +40,8 @@ def orthogonal_init_(module: nn.Module, *, output_gain: float, hidden_gain: floa
     """Orthogonal weights and zero biases for every ``nn.Linear`` of ``module``: gain √2 on the hidden
     layers and ``output_gain`` on the last one (SB3 and CleanRL use 0.01 for the policy's output, so that
     the initial policy is near uniform / near its mean, and 1 for the value's). In place; returns it."""
+    check_number("output_gain", output_gain, low=0)
+    check_number("hidden_gain", hidden_gain, low=0)
     linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
     for i, layer in enumerate(linears):
         nn.init.orthogonal_(layer.weight, gain=output_gain if i == len(linears) - 1 else hidden_gain)
@@ -108,8 +112,9 @@ class GSDEHead(nn.Module):
 
     def __init__(self, trunk: nn.Module, mean: nn.Linear, init_log_std: float = 0.0, sample_freq: int = -1):
         super().__init__()
-        if sample_freq != -1 and sample_freq < 1:
-            raise ValueError(f"sample_freq must be -1 (once per rollout) or >= 1, got {sample_freq}")
+        check_number("init_log_std", init_log_std)
+        if sample_freq != -1:
+            check_int("sample_freq (-1: once per rollout)", sample_freq, low=1)
         self.trunk, self.mean = trunk, mean
         self.log_std = nn.Parameter(torch.full((mean.in_features, mean.out_features), float(init_log_std)))
         self.sample_freq = sample_freq
@@ -171,9 +176,24 @@ def reset_exploration_noise(actor: nn.Module) -> None:
 
 
 def _activation(activation: str) -> type[nn.Module]:
-    if activation not in ACTIVATIONS:
-        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-    return ACTIVATIONS[activation]
+    return ACTIVATIONS[check_choice("activation", activation, sorted(ACTIVATIONS))]
+
+
+def _check_mlp(hidden_sizes: Sequence[int], activation: str) -> None:
+    """Hidden sizes: a sequence (possibly empty) of integers >= 1; activation: a name in ACTIVATIONS."""
+    if isinstance(hidden_sizes, (str, bytes)) or not isinstance(hidden_sizes, Sequence):
+        raise ValueError(f"hidden_sizes must be a sequence of integers >= 1, got {hidden_sizes!r}")
+    for i, size in enumerate(hidden_sizes):
+        check_int(f"hidden_sizes[{i}]", size, low=1)
+    _activation(activation)
+
+
+def _check_policy(continuous_distribution: str, init_log_std: float, exploration: str, sde_sample_freq: int):
+    check_choice("continuous_distribution", continuous_distribution, CONTINUOUS_DISTRIBUTIONS)
+    check_number("init_log_std", init_log_std)
+    check_choice("exploration", exploration, EXPLORATIONS)
+    if sde_sample_freq != -1:
+        check_int("sde_sample_freq (-1: once per rollout)", sde_sample_freq, low=1)
 
 
 def _mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int], activation: str) -> MLP:
@@ -204,7 +224,10 @@ def make_actor(
 ) -> ProbabilisticActor:
     """A policy for ``env``'s action spec (``Categorical`` or ``Bounded``), reading ``"observation"``.
     ``exploration="gsde"`` (Box actions, ``normal`` or ``normal_clipped``): a :class:`GSDEActor` whose noise
-    is drawn anew every ``sde_sample_freq`` steps (``-1``: once per rollout)."""
+    is drawn anew every ``sde_sample_freq`` steps (``-1``: once per rollout). Every argument is checked: a
+    bad one raises a ``ValueError`` naming it."""
+    _check_mlp(hidden_sizes, activation)
+    _check_policy(continuous_distribution, init_log_std, exploration, sde_sample_freq)
     return _actor(env, _obs_dim(env), "observation", hidden_sizes, activation, continuous_distribution, init_log_std,
                   exploration, sde_sample_freq)
 
@@ -212,11 +235,6 @@ def make_actor(
 def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distribution, init_log_std,
            exploration="gaussian", sde_sample_freq=-1):
     spec = env.action_spec
-    if exploration not in EXPLORATIONS:
-        raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
-    if continuous_distribution not in CONTINUOUS_DISTRIBUTIONS:
-        raise ValueError(f"continuous_distribution must be one of {CONTINUOUS_DISTRIBUTIONS}, "
-                         f"got {continuous_distribution!r}")
     if isinstance(spec, CategoricalSpec):
         if exploration != "gaussian":
             raise ValueError(f"exploration={exploration!r} needs Box actions; {type(spec).__name__} actions "
@@ -272,6 +290,7 @@ def _actor(env, in_features, in_key, hidden_sizes, activation, continuous_distri
 
 def make_critic(env: EnvBase, *, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh") -> ValueOperator:
     """``V_φ(s)``: an MLP from ``"observation"`` to ``"state_value"`` ``[*B, 1]``."""
+    _check_mlp(hidden_sizes, activation)
     return ValueOperator(_mlp(_obs_dim(env), 1, hidden_sizes, activation), in_keys=["observation"])
 
 
@@ -289,6 +308,9 @@ def make_actor_critic(
     """``(actor, critic)``: separate MLPs, or with ``shared=True`` one trunk (the hidden layers, writing
     ``"hidden"``) under a linear policy head and a linear value head — TorchRL's ``ActorValueOperator``.
     Shared parameters appear in both modules' ``parameters()``."""
+    check_bool("shared", shared)
+    _check_mlp(hidden_sizes, activation)
+    _check_policy(continuous_distribution, init_log_std, exploration, sde_sample_freq)
     if not shared:
         return (
             make_actor(env, hidden_sizes=hidden_sizes, activation=activation,
