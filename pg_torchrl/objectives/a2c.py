@@ -38,9 +38,10 @@ class A2CLoss(ReinforceLoss):
     n-step advantage (eq. 1-2) the estimator writes, and these defaults.
 
     Reads the actor's and critic's in_keys, ``"action"``, ``"advantage"`` and ``"value_target"`` (keys
-    settable with ``.set_keys``); if ``"advantage"`` is missing, the estimator set with
-    :meth:`make_value_estimator` (e.g. ``NStepEstimator(gamma=0.99, n=5, value_network=critic)``) writes
-    it on a shallow copy. The input is never modified.
+    settable with ``.set_keys``), used as they are when the batch holds them; if ``"advantage"`` is
+    missing, the estimator set with :meth:`make_value_estimator` (e.g. ``NStepEstimator(gamma=0.99, n=5,
+    value_network=critic)`` for eq. 1) writes it on a shallow copy — by default TorchRL's ``GAE``
+    (γ = 0.99, λ = 0.95), as TorchRL's ``A2CLoss``. The input is never modified.
 
     Returns a TensorDict with the three ``loss_*`` terms (``loss_entropy`` only if ``entropy_coeff > 0``)
     and detached ``entropy`` and ``explained_variance``.

@@ -19,7 +19,10 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEstimator, ValueEstimatorBase
 
+from pg_torchrl._checks import check_bool, check_choice, check_number
 from pg_torchrl.objectives.functional import CRITIC_LOSSES, critic_loss, explained_variance, k3_kl, standardize
+from pg_torchrl.value import RewardToGoEstimator
+from pg_torchrl.value.functional import check_gamma
 
 
 def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) -> Tensor:
@@ -33,23 +36,41 @@ def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) 
     return h.reshape(*batch_shape, -1).sum(-1, keepdim=True)
 
 
+def _check_hyperparams(hyperparams: dict) -> None:
+    """γ and λ of an estimator built here, before its constructor sees them (TorchRL's do not check)."""
+    if "gamma" in hyperparams:
+        check_gamma(hyperparams["gamma"])
+    if "lmbda" in hyperparams:
+        check_number("lmbda", hyperparams["lmbda"], low=0, high=1)
+
+
 def build_value_estimator(value_type, hyperparams: dict, *, critic: TensorDictModuleBase | None,
                           owner: str) -> ValueEstimatorBase:
-    """What :meth:`PolicyGradientLoss.make_value_estimator` accepts, as an estimator instance."""
+    """What :meth:`PolicyGradientLoss.make_value_estimator` accepts, as an estimator instance.
+
+    ``value_type=None`` is the default: TorchRL's ``GAE`` with its default γ = 0.99, λ = 0.95 when there is a
+    critic (as ``ClipPPOLoss``, ``A2CLoss`` and ``ReinforceLoss`` of TorchRL), otherwise our
+    :class:`~pg_torchrl.value.RewardToGoEstimator` with TorchRL's default γ (its TD(1) return is the
+    reward-to-go: GAE needs a V to bootstrap from, and without a critic there is none)."""
     if value_type is None:
-        raise ValueError(f"{owner} has no default value estimator: pass one, e.g. "
-                         "loss.make_value_estimator(RewardToGoEstimator(gamma=0.99))")
+        if critic is None:
+            hyperparams = {"gamma": default_value_kwargs(ValueEstimators.TD1)["gamma"], **hyperparams}
+            _check_hyperparams(hyperparams)
+            return RewardToGoEstimator(**hyperparams)
+        value_type = ValueEstimators.GAE
     if isinstance(value_type, ValueEstimators):  # TorchRL's enum: GAE, TD0, TD1, TDLambda
         kind = value_type
         classes = {ValueEstimators.GAE: GAE, ValueEstimators.TD0: TD0Estimator,
                    ValueEstimators.TD1: TD1Estimator, ValueEstimators.TDLambda: TDLambdaEstimator}
         if kind not in classes:
             raise ValueError(f"value estimator {kind} is not supported by {owner}")
-        hyperparams = {**default_value_kwargs(kind), **hyperparams}
+        # estimators run without grad here (the losses detach Â and the target anyway)
+        hyperparams = {**default_value_kwargs(kind), "differentiable": False, **hyperparams}
         if kind == ValueEstimators.GAE:
             hyperparams.setdefault("vectorized", True)  # TorchRL's GAE loops in Python otherwise
         value_type = classes[kind]
     if isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase):
+        _check_hyperparams(hyperparams)
         return value_type(**{"value_network": critic, **hyperparams})
     if not isinstance(value_type, ValueEstimatorBase):
         raise TypeError(f"value_type must be a ValueEstimatorBase instance or subclass, or a ValueEstimators "
@@ -66,6 +87,12 @@ class PolicyGradientLoss(LossModule):
     It provides ``log π_θ(a|s)`` of the stored action, ``log π_old(a|s)``, the per-state KL to π_old, the
     entropy and critic terms and the advantage lookup, each checking the shapes it reads; the algorithm's
     module writes the policy objective in :meth:`terms`.
+
+    The estimator follows TorchRL's convention (``ClipPPOLoss``): an input that holds ``"advantage"`` (and
+    ``"value_target"`` where there is a critic) is used as it is; otherwise ``value_estimator`` writes them
+    on a shallow copy — the one set with :meth:`make_value_estimator`, or the default built on first use
+    (GAE with TorchRL's γ = 0.99, λ = 0.95 given a critic; reward-to-go with γ = 0.99 without one).
+    Constructor arguments are range-checked: a bad one raises a ``ValueError`` naming it and its value.
     """
 
     @dataclass
@@ -92,7 +119,9 @@ class PolicyGradientLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = None
+    # TorchRL's convention: built on first use of ``value_estimator`` (see make_value_estimator for the
+    # critic-free default)
+    default_value_estimator = ValueEstimators.GAE
 
     def __init__(
         self,
@@ -111,11 +140,11 @@ class PolicyGradientLoss(LossModule):
                 f"actor_network must be a probabilistic actor with .get_dist() (e.g. torchrl.modules."
                 f"ProbabilisticActor), got {type(actor_network).__name__}"
             )
-        if loss_critic_type not in CRITIC_LOSSES:
-            raise ValueError(f"loss_critic_type must be one of {CRITIC_LOSSES}, got {loss_critic_type!r}")
-        for name, value in (("entropy_coeff", entropy_coeff), ("critic_coeff", critic_coeff)):
-            if not value >= 0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
+        check_choice("loss_critic_type", loss_critic_type, CRITIC_LOSSES)
+        check_number("entropy_coeff", entropy_coeff, low=0)
+        check_number("critic_coeff", critic_coeff, low=0)
+        check_bool("normalize_advantage", normalize_advantage)
+        check_bool("diagnostics", diagnostics)
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.entropy_coeff = float(entropy_coeff)
@@ -152,12 +181,21 @@ class PolicyGradientLoss(LossModule):
         """Set the estimator that writes the advantage when the input has none: an instance of
         :class:`~torchrl.objectives.value.ValueEstimatorBase` (ours or TorchRL's, e.g. ``GAE``), a subclass
         with its hyperparameters, or a TorchRL ``ValueEstimators`` member (``value_network`` defaults to
-        this loss's critic). Returns the loss."""
+        this loss's critic). Returns the loss.
+
+        ``value_type=None`` (what ``loss.value_estimator`` builds on first use when none was set, as in
+        TorchRL): ``GAE`` with TorchRL's default γ = 0.99, λ = 0.95 when the loss has a critic; without one,
+        :class:`~pg_torchrl.value.RewardToGoEstimator` with γ = 0.99 (GAE needs a V to bootstrap from).
+        ``gamma`` / ``lmbda`` given here are range-checked."""
         self._value_estimator = build_value_estimator(value_type, hyperparams, critic=self.critic_network,
                                                       owner=type(self).__name__)
         self.value_type = type(self._value_estimator)
         self._forward_value_estimator_keys()
         return self
+
+    def _default_value_estimator(self) -> None:
+        # LossModule passes default_value_estimator (GAE) itself; the critic-free default is decided above
+        self.make_value_estimator(None, device=self._default_device)
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -184,15 +222,17 @@ class PolicyGradientLoss(LossModule):
                 f"batch_size={list(tensordict.batch_size)}"
             )
         advantage = tensordict.get(self.tensor_keys.advantage, None)
-        if advantage is None:
-            if self._value_estimator is None:
-                raise KeyError(
-                    f"{self._name(self.tensor_keys.advantage)}: the input has no advantage and no value "
-                    "estimator is set. Run an estimator on the batch first, or call "
-                    "loss.make_value_estimator(RewardToGoEstimator(gamma=...)) (any ValueEstimatorBase works)."
-                )
+        if advantage is None:  # TorchRL's convention: a batch's own advantage is used as it is
             tensordict = tensordict.copy()  # the estimator writes into it
-            self._value_estimator(tensordict)
+            estimator = self.value_estimator  # the default one is built on first use
+            try:
+                estimator(tensordict)
+            except KeyError as err:
+                raise KeyError(
+                    f"{self._name(self.tensor_keys.advantage)} is missing and the value estimator "
+                    f"({type(estimator).__name__}) cannot write it: {err.args[0] if err.args else err}. Put the "
+                    "advantage in the batch, or set another estimator with loss.make_value_estimator(...)"
+                ) from None
             advantage = tensordict.get(self.tensor_keys.advantage)
         needed = [*tensordict.batch_size, 1]
         if list(advantage.shape) != needed:

@@ -19,6 +19,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 
+from pg_torchrl._checks import check_number
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import kl_penalized_surrogate_loss
 
@@ -31,11 +32,13 @@ class KLPenaltyLoss(PolicyGradientLoss):
     Args:
         actor_network: a ``ProbabilisticActor`` whose collector stored ``"action_log_prob"`` and its
             distribution parameters (π_old is rebuilt from them: no old network).
-        critic_network: ``V_φ`` writing ``"state_value"`` (optional).
+        critic_network: ``V_φ`` writing ``"state_value"`` (optional). Advantages as
+            :class:`~pg_torchrl.objectives.PPOClipLoss` (the batch's own, else the default GAE).
 
     Keyword Args:
-        beta: β of eq. (2) (default 1.0, the PPO paper's initial value). A float attribute: the update rule
-            (:class:`~pg_torchrl.updates.KLPenaltyUpdate`) adapts it between batches (eq. 4).
+        beta: β ≥ 0 of eq. (2) (default 1.0, the PPO paper's initial value and TorchRL's). Read-only
+            attribute: the update rule (:class:`~pg_torchrl.updates.KLPenaltyUpdate`) adapts it between
+            batches (eq. 4) through :meth:`set_beta`, the one way to change it.
         entropy_coeff, critic_coeff, loss_critic_type, normalize_advantage, diagnostics: as in
             :class:`~pg_torchrl.objectives.PPOClipLoss`.
 
@@ -65,9 +68,17 @@ class KLPenaltyLoss(PolicyGradientLoss):
         super().__init__(actor_network, critic_network, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
                          loss_critic_type=loss_critic_type, normalize_advantage=normalize_advantage,
                          diagnostics=diagnostics)
-        if not beta >= 0:
-            raise ValueError(f"beta must be >= 0, got {beta}")
-        self.beta = float(beta)
+        self.set_beta(beta)
+
+    @property
+    def beta(self) -> float:
+        """β of eq. (2); set it with :meth:`set_beta`."""
+        return self._beta
+
+    def set_beta(self, beta: float) -> None:
+        """Set β of eq. (2), a finite number ≥ 0 (a ``ValueError`` otherwise): the hyperparameter the update
+        rule adapts (eq. 4)."""
+        self._beta = float(check_number("beta", beta, low=0))
 
     @property
     def in_keys(self):

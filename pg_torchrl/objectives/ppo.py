@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 
+from pg_torchrl._checks import check_number
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import clipped_surrogate_loss, k3_kl
 
@@ -40,8 +41,13 @@ class PPOClipLoss(PolicyGradientLoss):
         critic_network: ``V_φ`` writing ``"state_value"``; optional (without one, the advantages must come
             from a critic-free estimator and there is no ``loss_critic``).
 
+    The advantage and value target: the batch's own when it holds them; otherwise the loss's value
+    estimator writes them (by default TorchRL's ``GAE``, γ = 0.99, λ = 0.95, as ``ClipPPOLoss``;
+    reward-to-go without a critic).
+
     Keyword Args:
-        clip_epsilon: ε of eq. (2) (default 0.2). A float attribute: anneal it by assigning.
+        clip_epsilon: ε of eq. (2) in (0, 1) (default 0.2, TorchRL's too). Read-only attribute; an update
+            rule anneals it through :meth:`set_clip_epsilon`, the one way to change it.
         entropy_coeff: c₂ (default 0.0, RL Zoo's CartPole value; SB3's default too).
         critic_coeff: c₁ (default 0.5, SB3's ``vf_coef``).
         loss_critic_type: ``"l2"`` (default), ``"smooth_l1"`` or ``"l1"``.
@@ -97,14 +103,22 @@ class PPOClipLoss(PolicyGradientLoss):
         super().__init__(actor_network, critic_network, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
                          loss_critic_type=loss_critic_type, normalize_advantage=normalize_advantage,
                          diagnostics=diagnostics)
-        if not 0 < clip_epsilon < 1:
-            raise ValueError(f"clip_epsilon must be in (0, 1), got {clip_epsilon}")
-        if clip_value is not None and not clip_value > 0:
-            raise ValueError(f"clip_value must be > 0 or None, got {clip_value}")
+        check_number("clip_value", clip_value, low=0, low_open=True, none_ok=True)
         if clip_value is not None and critic_network is None:
             raise ValueError("clip_value clips the critic's loss, but no critic_network was given")
-        self.clip_epsilon = float(clip_epsilon)
+        self.set_clip_epsilon(clip_epsilon)
         self.clip_value = None if clip_value is None else float(clip_value)
+
+    @property
+    def clip_epsilon(self) -> float:
+        """ε of eq. (2); set it with :meth:`set_clip_epsilon`."""
+        return self._clip_epsilon
+
+    def set_clip_epsilon(self, clip_epsilon: float) -> None:
+        """Set ε of eq. (2), a number in (0, 1) (a ``ValueError`` otherwise): the hyperparameter an update
+        rule schedules (:class:`~pg_torchrl.updates.PPOUpdate`'s ``clip_epsilon``)."""
+        self._clip_epsilon = float(check_number("clip_epsilon", clip_epsilon, low=0, high=1, low_open=True,
+                                                high_open=True))
 
     @property
     def in_keys(self):

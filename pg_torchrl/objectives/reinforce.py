@@ -37,8 +37,13 @@ class ReinforceLoss(PolicyGradientLoss):
         diagnostics: report the detached diagnostics (default True).
 
     Reads (keys settable with ``.set_keys``): the actor's in_keys, ``"action"``, ``"advantage"``; with a
-    critic, its in_keys and ``"value_target"``. If ``"advantage"`` is missing, the estimator set with
-    :meth:`make_value_estimator` computes it (on a shallow copy: the input is never modified).
+    critic, its in_keys and ``"value_target"``. A batch that holds ``"advantage"`` is used as it is; if it is
+    missing, the loss's value estimator computes it (on a shallow copy: the input is never modified): the
+    one set with :meth:`make_value_estimator`, else the default. Without a critic the default is
+    :class:`~pg_torchrl.value.RewardToGoEstimator` with TorchRL's γ = 0.99 — REINFORCE's own return (eq. 2
+    without baseline), the only one that needs no V to bootstrap from (GAE, TorchRL's default, does); train
+    it on finished episodes (:class:`~pg_torchrl.data.FinishedEpisodes`). With a critic: TorchRL's
+    ``GAE`` (γ = 0.99, λ = 0.95), as TorchRL's ``ReinforceLoss``.
 
     Returns a TensorDict with ``loss_objective``, ``loss_critic`` (with a critic), ``loss_entropy`` (if
     ``entropy_coeff > 0``), and detached diagnostics ``entropy``, ``explained_variance``.

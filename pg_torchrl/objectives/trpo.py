@@ -32,7 +32,9 @@ class TRPOLoss(PolicyGradientLoss):
     Args:
         actor_network: a ``ProbabilisticActor``; the collector must have stored its distribution
             parameters (it does: they are outputs of the actor's forward) and ``"action_log_prob"``.
-        critic_network: ``V_φ`` (required: TRPO's advantages come from a critic).
+        critic_network: ``V_φ`` (required: TRPO's advantages come from a critic). The batch's own
+            ``"advantage"`` / ``"value_target"`` are used when it holds them; otherwise the loss's value
+            estimator writes them (by default TorchRL's ``GAE``, γ = 0.99, λ = 0.95).
 
     Keyword Args:
         entropy_coeff: c_H of eq. (6) (default 0: TRPO as published); with c_H > 0 the trust-region step

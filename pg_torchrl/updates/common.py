@@ -49,8 +49,12 @@ class Update:
     """An update rule: ``update(batch) -> dict[str, float]`` on one collected ``[B, T]`` batch.
 
     Built from a loss, its optimizer(s) and plain keyword arguments; it knows no config. The advantages
-    come from ``estimator``, by default the loss's value estimator (set it first with
-    ``loss.make_value_estimator(...)``). ``updates`` counts the batches it has been called on (the
+    follow TorchRL's convention: a batch that already holds ``"advantage"`` (and ``"value_target"`` where
+    the loss has a critic; the loss's ``tensor_keys``) is used as it is, otherwise ``estimator`` writes them
+    into the batch — by default the loss's ``value_estimator``: the one set with
+    ``loss.make_value_estimator(...)``, else the loss's default (GAE given a critic). (A collector built
+    with ``return_same_td=True`` hands out one reused tensordict: delete ``"advantage"`` from it between
+    batches, or the first batch's advantages are used again.) ``updates`` counts the batches it has been called on (the
     iteration that errors name, and what schedules read); ``state_dict()`` / ``load_state_dict()`` hold it
     with the optimizer state, so a resumed run continues. ``lr_schedule``: ``i ↦ factor`` on every parameter
     group's initial learning rate for the ``i``-th batch (0-based), as ``torch.optim.lr_scheduler.LambdaLR``;
@@ -59,6 +63,10 @@ class Update:
 
     def __init__(self, loss: LossModule, optimizer: torch.optim.Optimizer, estimator=None,
                  lr_schedule: Callable[[int], float] | None = None):
+        if lr_schedule is not None and not callable(lr_schedule):
+            raise ValueError(f"lr_schedule must be a callable i -> factor or None, got {lr_schedule!r}")
+        if estimator is not None and not callable(estimator):
+            raise ValueError(f"estimator must be a value estimator module or None, got {estimator!r}")
         self.loss, self.optimizer = loss, optimizer
         self.estimator = estimator if estimator is not None else loss.value_estimator
         self.params = [p for group in optimizer.param_groups for p in group["params"]]  # clipped together
@@ -93,6 +101,17 @@ class Update:
             raise NonFiniteLossError(
                 f"parameters {bad} became non-finite in the update of iteration {index + 1} (a step too large: "
                 "learning rate, max_kl?); stopped, nothing of this iteration was saved")
+
+    def estimate(self, batch: TensorDictBase, *, force: bool = False) -> TensorDictBase:
+        """Write ``"advantage"`` and ``"value_target"`` into ``batch`` with the estimator, unless the batch
+        holds them already (and ``force`` is False): then they are used as they are. Returns ``batch``."""
+        keys = self.loss.tensor_keys
+        needed = [keys.advantage]
+        if getattr(self.loss, "critic_network", None) is not None:
+            needed.append(keys.value_target)
+        if force or any(batch.get(k, None) is None for k in needed):
+            self.estimator(batch)
+        return batch
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         """The update of the ``index``-th batch (0-based)."""

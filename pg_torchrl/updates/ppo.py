@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 import torch
 from tensordict import TensorDictBase
 
+from pg_torchrl._checks import check_bool, check_int, check_number
 from pg_torchrl.data import Minibatches
 from pg_torchrl.objectives import KLPenaltyLoss, PPOClipLoss
 from pg_torchrl.updates.common import Update, gradient_step
@@ -24,6 +25,10 @@ def linear_schedule(frames_per_batch: int, total_frames: int, *, start: int = 0,
     Continued from batch ``start`` at ``factor`` (a resumed run whose budget grew): ``i ↦ factor · max(0,
     1 − (i + 1 − start)·frames_per_batch / (total_frames − start·frames_per_batch))`` — no jump at the resume,
     zero at the new end."""
+    check_int("frames_per_batch", frames_per_batch, low=1)
+    check_int("total_frames", total_frames, low=1)
+    check_int("start", start, low=0)
+    check_number("factor", factor, low=0)
     left = total_frames - start * frames_per_batch
     if left <= 0:
         raise ValueError(f"total_frames={total_frames} leaves no batch after batch {start}")
@@ -38,20 +43,25 @@ class PPOUpdate(Update):
 
     Args:
         loss: a :class:`~pg_torchrl.objectives.PPOClipLoss` (or :class:`~pg_torchrl.objectives.KLPenaltyLoss`
-            through :class:`KLPenaltyUpdate`) with its value estimator set.
+            through :class:`KLPenaltyUpdate`); its value estimator is the one it was given, else its default
+            (GAE), and a batch's own ``"advantage"`` / ``"value_target"`` are used as they are.
         optimizer: over the actor's and critic's parameters.
 
-    Keyword Args:
-        epochs, num_minibatches: default 10 and 32 (SB3's ``n_epochs``; its batch_size 64 of 2048).
-        max_grad_norm: gradient clipping by global norm (default 0.5, SB3's; None: off).
-        target_kl: early stopping: before each step the minibatch's k3 estimate of KL(π_old ‖ πθ) is compared
-            with ``kl_stop_factor · target_kl`` (1.5: SB3's and Spinning Up's rule) and the update of this
-            batch ends there, without that step. None (default): off.
+    Keyword Args (the defaults are PPO's as Stable-Baselines3 ships it; each is range-checked):
+        epochs: passes over the batch, ``>= 1`` (default 10, SB3's ``n_epochs``).
+        num_minibatches: minibatches per pass, ``>= 1`` (default 32: SB3's batch_size 64 of n_steps 2048).
+        max_grad_norm: gradient clipping by global norm, ``> 0`` or None for off (default 0.5, SB3's).
+        target_kl: early stopping, ``> 0`` or None (default: off): before each step the minibatch's k3
+            estimate of KL(π_old ‖ πθ) is compared with ``kl_stop_factor · target_kl`` and the update of
+            this batch ends there, without that step.
+        kl_stop_factor: ``> 0`` (default 1.5: SB3's and Spinning Up's rule).
         lr_schedule: ``i ↦ factor`` on every parameter group's initial learning rate for the ``i``-th batch
             (0-based), as ``torch.optim.lr_scheduler.LambdaLR``; e.g. :func:`linear_schedule`. None: constant.
-        clip_epsilon: ε for each batch: a value, or ``i ↦ ε``; written into ``loss.clip_epsilon`` before the
-            batch. None (default): the loss's own, unchanged.
-        recompute_advantage: re-estimate before every epoch (default False: once per batch).
+        clip_epsilon: ε for each batch (PPOClipLoss only): a value in (0, 1), or ``i ↦ ε``, set with
+            ``loss.set_clip_epsilon`` before the batch (a schedule's value is floored at 1e-8: a linear
+            schedule reaches 0 at the end of the budget). None (default): the loss's own, unchanged.
+        recompute_advantage: run the estimator before every epoch, with the critic as it is then (default
+            False: once per batch, and not at all when the batch holds its own advantages).
         estimator: overrides the loss's value estimator.
 
     Returns (logged): the means of the loss terms and diagnostics over the last epoch's minibatches (over all
@@ -75,8 +85,17 @@ class PPOUpdate(Update):
         clip_epsilon: float | Schedule | None = None, recompute_advantage: bool = False, estimator=None,
     ):
         super().__init__(loss, optimizer, estimator, lr_schedule)
-        if target_kl is not None and not target_kl > 0:
-            raise ValueError(f"target_kl must be > 0 or None, got {target_kl}")
+        check_int("epochs", epochs, low=1)
+        check_int("num_minibatches", num_minibatches, low=1)
+        check_number("max_grad_norm", max_grad_norm, low=0, low_open=True, none_ok=True)
+        check_number("target_kl", target_kl, low=0, low_open=True, none_ok=True)
+        check_number("kl_stop_factor", kl_stop_factor, low=0, low_open=True)
+        check_bool("recompute_advantage", recompute_advantage)
+        if clip_epsilon is not None:
+            if not isinstance(loss, PPOClipLoss):
+                raise ValueError(f"clip_epsilon is PPOClipLoss's ε; {type(loss).__name__} has none: pass None")
+            if not callable(clip_epsilon):
+                check_number("clip_epsilon", clip_epsilon, low=0, high=1, low_open=True, high_open=True)
         self.epochs, self.num_minibatches, self.max_grad_norm = epochs, num_minibatches, max_grad_norm
         self.target_kl, self.kl_stop_factor = target_kl, kl_stop_factor
         self.clip_epsilon = clip_epsilon
@@ -87,14 +106,14 @@ class PPOUpdate(Update):
         """Set ε for the ``index``-th batch (the base class sets the lr)."""
         if self.clip_epsilon is not None:
             eps = self.clip_epsilon(index) if callable(self.clip_epsilon) else self.clip_epsilon
-            self.loss.clip_epsilon = max(float(eps), 1e-8)
+            self.loss.set_clip_epsilon(max(float(eps), 1e-8))
 
     def _passes(self, batch: TensorDictBase) -> Iterator[Iterator[TensorDictBase]]:
         """One iterator of minibatches per pass over the batch (estimating before each pass if asked), of
         only the entries the loss reads (a third of the collector's: cheaper to buffer and slice)."""
         keys = self.loss.in_keys
         for _ in range(self.epochs if self.recompute_advantage else 1):
-            self.estimator(batch)
+            self.estimate(batch, force=self.recompute_advantage)
             yield self.minibatches(batch.reshape(-1).select(*keys))
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
@@ -124,7 +143,7 @@ class PPOUpdate(Update):
         logs = {f"train/{k}": v / diag_steps for k, v in sums.items()}
         logs.update({"train/grad_norm": grad_norms / steps if steps else math.nan, "ppo/steps": float(steps),
                      "ppo/early_stop": float(stopped), "ppo/lr": self.optimizer.param_groups[0]["lr"]})
-        if hasattr(self.loss, "clip_epsilon"):
+        if isinstance(self.loss, PPOClipLoss):
             logs["ppo/clip_epsilon"] = self.loss.clip_epsilon
         if stopped:
             logs["ppo/stop_kl"] = float(out[self.kl_key])
@@ -132,14 +151,14 @@ class PPOUpdate(Update):
 
     def state_dict(self) -> dict:
         state = super().state_dict()
-        if hasattr(self.loss, "clip_epsilon"):
+        if isinstance(self.loss, PPOClipLoss):
             state["clip_epsilon"] = self.loss.clip_epsilon
         return state
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         if "clip_epsilon" in state:
-            self.loss.clip_epsilon = state["clip_epsilon"]
+            self.loss.set_clip_epsilon(state["clip_epsilon"])
 
 
 class KLPenaltyUpdate(PPOUpdate):
@@ -148,8 +167,9 @@ class KLPenaltyUpdate(PPOUpdate):
     d = D̄_KL(π_old ‖ π_new): ``d > 1.5·target_kl → β ← 2β``, ``d < target_kl / 1.5 → β ← β / 2``.
 
     Keyword Args:
-        target_kl: d_targ (default 0.01, the PPO paper's best setting); None keeps β fixed.
-        the others: as :class:`PPOUpdate` (``target_kl`` here is β's target, not an early stop).
+        target_kl: d_targ, ``> 0`` (default 0.01, the PPO paper's best setting); None keeps β fixed.
+        the others: as :class:`PPOUpdate`, with its defaults (``target_kl`` here is β's target, not an
+            early stop). β changes only through ``loss.set_beta``.
 
     Returns PPOUpdate's logs and ``kl_penalty/kl`` (d), ``kl_penalty/beta`` (β for the next batch).
     """
@@ -160,8 +180,9 @@ class KLPenaltyUpdate(PPOUpdate):
         super().__init__(loss, optimizer, epochs=epochs, num_minibatches=num_minibatches,
                          max_grad_norm=max_grad_norm, lr_schedule=lr_schedule,
                          recompute_advantage=recompute_advantage, estimator=estimator)
-        if target_kl is not None and not target_kl > 0:
-            raise ValueError(f"target_kl must be > 0 or None, got {target_kl}")
+        if not isinstance(loss, KLPenaltyLoss):
+            raise ValueError(f"KLPenaltyUpdate needs a KLPenaltyLoss (its β), got {type(loss).__name__}")
+        check_number("target_kl", target_kl, low=0, low_open=True, none_ok=True)
         self.beta_target = target_kl
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
@@ -170,9 +191,9 @@ class KLPenaltyUpdate(PPOUpdate):
             kl = float(self.loss.terms(batch.reshape(-1).select(*self.loss.in_keys), diagnostics=False)["kl"])
         if self.beta_target is not None:
             if kl > 1.5 * self.beta_target:
-                self.loss.beta *= 2.0
+                self.loss.set_beta(2.0 * self.loss.beta)
             elif kl < self.beta_target / 1.5:
-                self.loss.beta /= 2.0
+                self.loss.set_beta(self.loss.beta / 2.0)
         logs.update({"kl_penalty/kl": kl, "kl_penalty/beta": self.loss.beta})
         return logs
 
@@ -181,4 +202,4 @@ class KLPenaltyUpdate(PPOUpdate):
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
-        self.loss.beta = state["beta"]
+        self.loss.set_beta(state["beta"])

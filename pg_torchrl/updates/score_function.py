@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
+from pg_torchrl._checks import check_int, check_number
 from pg_torchrl.data import FinishedEpisodes, Minibatches
 from pg_torchrl.updates.common import Update, gradient_step
 
@@ -20,12 +21,16 @@ class ScoreFunctionUpdate(Update):
     through a ``ReplayBuffer``).
 
     Args:
-        loss: the loss, with its value estimator set.
+        loss: the loss; its value estimator is the one it was given, else its default (reward-to-go
+            without a critic, GAE with one), and a batch's own ``"advantage"`` / ``"value_target"`` are
+            used as they are.
         optimizer: over the actor's (and critic's) parameters.
 
-    Keyword Args:
-        epochs, num_minibatches: passes over the batch and minibatches per pass (default 1, 1).
-        max_grad_norm: gradient clipping by global norm (default None: off).
+    Keyword Args (each range-checked):
+        epochs, num_minibatches: passes over the batch and minibatches per pass, each ``>= 1`` (default 1,
+            1: one gradient step on the whole batch, the on-policy step REINFORCE and A2C are defined by).
+        max_grad_norm: gradient clipping by global norm, ``> 0`` or None (default None: off, as REINFORCE
+            and the A2C paper; SB3's A2C clips at 0.5).
         episodes: a :class:`~pg_torchrl.data.FinishedEpisodes` for critic-free returns: only finished
             episodes are trained on, the unfinished ones are carried to the next batch (its ``"mask"`` is
             applied here, once). None (default): every transition is used (with a critic the estimator
@@ -49,6 +54,11 @@ class ScoreFunctionUpdate(Update):
         lr_schedule: Callable[[int], float] | None = None,
     ):
         super().__init__(loss, optimizer, estimator, lr_schedule)
+        check_int("epochs", epochs, low=1)
+        check_int("num_minibatches", num_minibatches, low=1)
+        check_number("max_grad_norm", max_grad_norm, low=0, low_open=True, none_ok=True)
+        if episodes is not None and not isinstance(episodes, FinishedEpisodes):
+            raise ValueError(f"episodes must be a FinishedEpisodes or None, got {episodes!r}")
         self.max_grad_norm = max_grad_norm
         self.episodes = episodes
         self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
@@ -56,7 +66,7 @@ class ScoreFunctionUpdate(Update):
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         if self.episodes is not None:
             batch = self.episodes(batch)  # [B, carried + T]
-        self.estimator(batch)
+        self.estimate(batch)
         if self.episodes is not None:  # the finished transitions; the mask has done its work
             mask_key = self.episodes.mask_key
             flat = batch[batch.get(mask_key)].exclude(mask_key)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from pg_torchrl._checks import check_bool, check_int, check_number
 from pg_torchrl._defaults import default_of
 from pg_torchrl.data import Minibatches
 from pg_torchrl.objectives import TRPOLoss
@@ -24,14 +25,17 @@ class TRPOUpdate(Update):
     targets with ``critic_optimizer``, as the references do.
 
     Args:
-        loss: a :class:`~pg_torchrl.objectives.TRPOLoss` with its value estimator set.
+        loss: a :class:`~pg_torchrl.objectives.TRPOLoss`; its value estimator is the one it was given, else
+            its default (GAE), and a batch's own ``"advantage"`` / ``"value_target"`` are used as they are.
         critic_optimizer: over the critic's parameters only (the actor moves by the trust-region step).
 
-    Keyword Args:
-        max_kl, cg_iterations, cg_residual_tol, damping, backtrack_coeff, max_backtracks, line_search: the
-            trust-region step's (defaults: :func:`~pg_torchrl.optim.trust_region_step`'s).
-        fisher_subsample: Fisher-vector products on every k-th transition (default 1: all).
-        epochs, num_minibatches, max_grad_norm: the critic fit (default 1, 1, None).
+    Keyword Args (each range-checked):
+        max_kl (``> 0``), cg_iterations (``>= 1``), cg_residual_tol (``>= 0``), damping (``>= 0``),
+            backtrack_coeff (in (0, 1)), max_backtracks (``>= 1``), line_search: the trust-region step's
+            (defaults: :func:`~pg_torchrl.optim.trust_region_step`'s).
+        fisher_subsample: Fisher-vector products on every k-th transition, ``>= 1`` (default 1: all).
+        epochs, num_minibatches, max_grad_norm: the critic fit (default 10 epochs of 16 minibatches,
+            unclipped: sb3-contrib's TRPO, ``n_critic_updates=10`` over batch_size 128 of n_steps 2048).
         estimator: overrides the loss's value estimator.
 
     Returns (logged): ``trpo/accepted``, ``trpo/backtracks``, ``trpo/kl``, ``trpo/improvement``,
@@ -56,9 +60,20 @@ class TRPOUpdate(Update):
         max_backtracks: int = _step_default("max_backtracks"),
         line_search: bool = _step_default("line_search"),
         fisher_subsample: int = 1,
-        epochs: int = 1, num_minibatches: int = 1, max_grad_norm: float | None = None, estimator=None,
+        epochs: int = 10, num_minibatches: int = 16, max_grad_norm: float | None = None, estimator=None,
     ):
         super().__init__(loss, critic_optimizer, estimator)
+        check_number("max_kl", max_kl, low=0, low_open=True)
+        check_int("cg_iterations", cg_iterations, low=1)
+        check_number("cg_residual_tol", cg_residual_tol, low=0)
+        check_number("damping", damping, low=0)
+        check_number("backtrack_coeff", backtrack_coeff, low=0, high=1, low_open=True, high_open=True)
+        check_int("max_backtracks", max_backtracks, low=1)
+        check_bool("line_search", line_search)
+        check_int("fisher_subsample", fisher_subsample, low=1)
+        check_int("epochs", epochs, low=1)
+        check_int("num_minibatches", num_minibatches, low=1)
+        check_number("max_grad_norm", max_grad_norm, low=0, low_open=True, none_ok=True)
         actor = {id(p) for p in loss.actor_network.parameters()}
         shared = [p for p in loss.critic_network.parameters() if id(p) in actor]
         if shared:
@@ -68,14 +83,12 @@ class TRPOUpdate(Update):
         self.step_kwargs = dict(max_kl=max_kl, cg_iterations=cg_iterations, cg_residual_tol=cg_residual_tol,
                                 damping=damping, backtrack_coeff=backtrack_coeff, max_backtracks=max_backtracks,
                                 line_search=line_search)
-        if fisher_subsample < 1:
-            raise ValueError(f"fisher_subsample must be >= 1, got {fisher_subsample}")
         self.fisher_subsample = fisher_subsample
         self.max_grad_norm = max_grad_norm
         self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
-        self.estimator(batch)
+        self.estimate(batch)
         flat = batch.reshape(-1)
         fisher = flat[:: self.fisher_subsample]
         try:
