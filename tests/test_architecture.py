@@ -11,17 +11,18 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pg_torchrl"
 
 # package (or module) -> the parts of pg_torchrl it may import; the first matching prefix rules
 ALLOWED = [
-    ("value.functional", ()),
-    ("objectives.functional", ()),
-    ("value", ("value",)),
-    ("objectives", ("objectives", "value", "_defaults")),
-    ("optim", ("optim",)),
-    ("updates", ("updates", "objectives", "value", "optim", "data", "_defaults")),
-    ("models", ()),
-    ("data", ()),
-    ("envs", ("envs", "value.functional")),
+    ("value.functional", ("_checks",)),
+    ("objectives.functional", ("_checks",)),
+    ("value", ("value", "_checks")),
+    ("objectives", ("objectives", "value", "_defaults", "_checks")),
+    ("optim", ("optim", "_checks")),
+    ("updates", ("updates", "objectives", "value", "optim", "data", "_defaults", "_checks")),
+    ("models", ("_checks",)),
+    ("data", ("_checks",)),
+    ("envs", ("envs", "value.functional", "_checks")),
     ("testing", ("testing",)),
     ("_defaults", ()),
+    ("_checks", ()),
     ("app", None),  # the application reads the whole library
     ("", ()),  # pg_torchrl/__init__.py: lazy re-exports only, through importlib
 ]
