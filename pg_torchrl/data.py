@@ -9,7 +9,15 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
 
-__all__ = ["FinishedEpisodes", "Minibatches"]
+__all__ = ["EpisodeTooLongError", "FinishedEpisodes", "Minibatches"]
+
+
+class EpisodeTooLongError(ValueError):
+    """An episode held back by :class:`FinishedEpisodes` ran past its ``max_episode_steps`` without ending."""
+
+    def __init__(self, env: int, steps: int, limit: int):
+        super().__init__(f"env {env}: an episode reached {steps} steps without ending (the limit is {limit})")
+        self.env, self.steps, self.limit = env, steps, limit
 
 
 class FinishedEpisodes:
@@ -33,12 +41,20 @@ class FinishedEpisodes:
     The carry is only valid while the env keeps running: call :meth:`reset` when it restarts (a new
     collector, a resumed run). If the batch has ``"step_count"`` (as :class:`~pg_torchrl.envs.VectorGymEnv`
     writes), a batch that does not continue the carried episodes is refused.
+
+    ``max_episode_steps`` bounds the carry: an env whose episodes never end (no termination, no time limit)
+    would make it grow by ``T`` steps a batch forever; once an unfinished episode holds more than
+    ``max_episode_steps`` steps, :class:`EpisodeTooLongError` is raised (None: no bound).
     """
 
     def __init__(self, *, done_key=("next", "done"), terminated_key=("next", "terminated"),
-                 reward_key=("next", "reward"), mask_key="mask", step_count_key="step_count"):
+                 reward_key=("next", "reward"), mask_key="mask", step_count_key="step_count",
+                 max_episode_steps: int | None = None):
         self.done_key, self.terminated_key, self.reward_key = done_key, terminated_key, reward_key
         self.mask_key, self.step_count_key = mask_key, step_count_key
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
+        self.max_episode_steps = max_episode_steps
         self.reset()
 
     def reset(self) -> None:
@@ -105,6 +121,11 @@ class FinishedEpisodes:
         start = int(last_done.min()) + 1
         carry = batch[:, start:].clone()
         carry_valid = (valid & ~finished)[:, start:]
+        if self.max_episode_steps is not None and carry_valid.shape[1] > self.max_episode_steps:
+            lengths = carry_valid.sum(dim=1)  # the unfinished episode of each row, so far
+            if int(lengths.max()) > self.max_episode_steps:
+                env = int(lengths.argmax())
+                raise EpisodeTooLongError(env, int(lengths[env]), self.max_episode_steps)
         pad = ~carry_valid
         if pad.any():
             carry.set(self.done_key, carry.get(self.done_key) | pad.unsqueeze(-1))

@@ -21,6 +21,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.value import GAE, ValueEstimatorBase
 
 from pg_torchrl._defaults import default_of
+from pg_torchrl.app.faults import episode_limit
 from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.objectives import A2CLoss, KLPenaltyLoss, PPOClipLoss, ReinforceLoss, TRPOLoss
 from pg_torchrl.updates import KLPenaltyUpdate, PPOUpdate, ScoreFunctionUpdate, TRPOUpdate, Update, linear_schedule
@@ -45,6 +46,13 @@ class TRPOConfig:
     max_backtracks: int = _step_default("max_backtracks")
     line_search: bool = _step_default("line_search")  # false: the natural policy gradient (NPG) step
     fisher_subsample: int = default_of(TRPOUpdate, "fisher_subsample")  # Fisher-vector products on every k-th
+
+
+@dataclass
+class ReinforceConfig:
+    # critic-free: the longest unfinished episode carried to the next batch, for an env without a time limit
+    # of its own (one with max_episode_steps is bounded by it); longer stops the run, naming this key
+    max_episode_frames: int = 100_000
 
 
 @dataclass
@@ -130,7 +138,8 @@ def _score_function_update(loss, cfg, remaining, lr_schedule=None) -> ScoreFunct
     return ScoreFunctionUpdate(
         loss, make_optimizer(cfg, network_groups(cfg, actor, critic)), epochs=cfg.optim.epochs,
         num_minibatches=cfg.optim.num_minibatches, max_grad_norm=cfg.optim.max_grad_norm,
-        episodes=FinishedEpisodes() if critic is None else None,  # critic-free: finished episodes only
+        # critic-free: finished episodes only, each at most the env's time limit (else reinforce.max_episode_frames)
+        episodes=FinishedEpisodes(max_episode_steps=episode_limit(cfg)[0]) if critic is None else None,
         lr_schedule=lr_schedule,
     )
 
@@ -203,7 +212,9 @@ def _check_trpo(cfg, require: Require) -> None:
 ALGORITHMS: dict[str, Algorithm] = {
     "reinforce": Algorithm(
         loss=lambda actor, critic, cfg: ReinforceLoss(actor, critic, **loss_kwargs(cfg)),
-        update=_score_function_update, needs_critic=False,
+        update=_score_function_update, needs_critic=False, section=ReinforceConfig,
+        check=lambda cfg, require: require(cfg.reinforce.max_episode_frames >= 1, "reinforce.max_episode_frames",
+                                           cfg.reinforce.max_episode_frames, "an integer >= 1"),
         summary="REINFORCE (optional learned baseline): the score-function gradient"),
     "a2c": Algorithm(
         loss=lambda actor, critic, cfg: A2CLoss(actor, critic, **loss_kwargs(cfg)),

@@ -8,6 +8,7 @@ and what is wrong.
 """
 from __future__ import annotations
 
+import io
 import pickle
 import warnings
 import zipfile
@@ -30,9 +31,14 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: str | Path, state: dict) -> None:
-    """``torch.save`` through :func:`atomic_write`, stamped with ``format_version`` (unless ``state`` has one)."""
+    """``torch.save`` through :func:`atomic_write`, stamped with ``format_version`` (unless ``state`` has one).
+    The state is serialized in memory first, so that a full disk or a read-only directory is an ``OSError``
+    of the write itself (:class:`~pg_torchrl.app._io.WriteError`, naming ``path``), not an error inside
+    torch's zip writer; the previous checkpoint stays intact."""
     state = {"format_version": CHECKPOINT_FORMAT, **state}
-    atomic_write(path, lambda f: torch.save(state, f))
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write(path, lambda f: f.write(buffer.getbuffer()))
 
 
 def load_checkpoint(path: str | Path) -> dict:

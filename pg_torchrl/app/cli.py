@@ -6,7 +6,10 @@
     pg-torchrl plot runs/<run>/checkpoint.pt
 
 Exit codes: 0 done; 1 the run or the evaluation went non-finite; 2 a bad config, file or command line (one
-line on stderr); 130 interrupted (Ctrl-C, SIGTERM).
+line on stderr); 3 the env raised (its traceback, then one line) or an episode never ended; 4 a collector
+worker or Ray actor died or stalled; 5 a checkpoint, log or figure could not be written (no space, read-only,
+permission); 130 interrupted (Ctrl-C, SIGTERM). After 3, 4 and 5 the line names the last good checkpoint, which
+``pg-torchrl resume`` continues once the cause is fixed.
 """
 from __future__ import annotations
 
@@ -37,6 +40,7 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _run(trainer) -> int:
+    from pg_torchrl.app import faults
     from pg_torchrl.app.trainer import TrainingInterrupted
     from pg_torchrl.updates import NonFiniteLossError
 
@@ -48,6 +52,8 @@ def _run(trainer) -> int:
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except faults.RunFault as err:  # the env, a worker or the disk: one line (after the env's own traceback)
+        return faults.report(err)
     except TrainingInterrupted as err:  # a first Ctrl-C / SIGTERM: train() saved the last consistent state
         print(f"\ninterrupted ({err.signal}); checkpoint saved at {err.frames} frames: {err.checkpoint} "
               f"(continue with: pg-torchrl resume {err.checkpoint})", file=sys.stderr)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torchrl.checkpoint import GlobalRNGState, StopOnSignal
 
-from pg_torchrl.app import logs
+from pg_torchrl.app import faults, logs
 from pg_torchrl.app._io import atomic_write
 from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator
 from pg_torchrl.app.build import EnvFactory, build_parts
@@ -131,7 +131,8 @@ class Trainer:
         if self._wants_lock and not self.dir.locked:
             self.dir.lock()
         try:
-            return self._train()
+            with faults.reported(self):  # a fault: one line naming it, where, and the checkpoint to resume from
+                return self._train()
         finally:
             self.close()
 
@@ -164,7 +165,8 @@ class Trainer:
         # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
         with StopOnSignal() as stop:
             try:
-                for batch in collector if remaining > 0 else ():  # [B, T]; workers: [W·B, T], rows fixed
+                # [B, T]; workers: [W·B, T], rows fixed. Watched: an env that raises, a worker that dies
+                for batch in faults.watched(collector, self) if remaining > 0 else ():
                     if batch.batch_dims == 3:  # RayCollector stacks the workers' [B, T] batches
                         batch = batch.reshape(-1, batch.shape[-1])
                     if batch_reward_norm is not None:
@@ -204,7 +206,7 @@ class Trainer:
             finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
                 # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
                 bar.close()
-                collector.shutdown()
+                faults.shutdown(collector)  # no worker left behind, also when one died
         train_seconds = time.perf_counter() - start
         if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
             eval_mean, eval_std = self.history.eval_return[-1], self.history.eval_std[-1]

@@ -1,0 +1,288 @@
+"""Runs that survive the world: a fault of the env, the disk or a worker ends the run with one line naming
+the cause and where it happened, and the checkpoint it can resume from; nothing hangs, no worker is left.
+
+| fault | what the run does | exit code (``pg-torchrl``) |
+|---|---|---|
+| the env raises (in this process) | stops; the env's own traceback, then the line | 3 |
+| an episode never ends (critic-free REINFORCE) | stops once it holds ``max_episode_steps`` steps | 3 |
+| a worker process / Ray actor dies or stalls | stops within seconds; the other workers shut down | 4 |
+| a checkpoint, log, config or figure cannot be written | stops; no temporary file is left | 5 |
+
+The last checkpoint on disk stays as it was: a fault never writes one (the state may be halfway through an
+iteration). Worker processes are watched by a thread while the run goes on: TorchRL's
+``MultiSyncCollector`` notices a dead worker only between two batches (a weight update waits up to
+``WEIGHT_SYNC_TIMEOUT`` for its acknowledgement first, 60 s or more), so the watch polls the workers every
+:data:`POLL_SECONDS` and interrupts the training thread with ``SIGUSR2`` when one has died, or when no batch
+has come for :data:`STALL_FACTOR` × the slowest batch so far (at least :data:`STALL_MIN_SECONDS`).
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+from pg_torchrl.app._io import WriteError
+
+__all__ = ["RunFault", "EnvFailed", "EpisodeNeverEnds", "WorkerDied", "WriteFailed", "episode_limit",
+           "reported", "watched", "shutdown", "report"]
+
+POLL_SECONDS = 0.25
+STALL_FACTOR, STALL_MIN_SECONDS = 20.0, 120.0
+_WAKE = signal.SIGUSR2
+
+
+class RunFault(Exception):
+    """A fault that ended the run; ``str(err)`` is its one line, ending with where the run can resume."""
+
+    exit_code = 3
+
+
+class EnvFailed(RunFault):
+    """The env raised while collecting; ``error`` is its exception (its traceback is the user's to see)."""
+
+    def __init__(self, message: str, error: BaseException):
+        super().__init__(message)
+        self.error = error
+
+
+class EpisodeNeverEnds(RunFault):
+    """Critic-free REINFORCE held an unfinished episode longer than its bound."""
+
+
+class WorkerDied(RunFault):
+    """A collector worker process or Ray actor died (killed, crashed, out of memory) or stalled."""
+
+    exit_code = 4
+
+
+class WriteFailed(RunFault):
+    """A checkpoint, log, config or figure could not be written."""
+
+    exit_code = 5
+
+
+def episode_limit(cfg) -> tuple[int, str]:
+    """``(steps, what sets it)``: the longest episode critic-free REINFORCE may carry over, the env's own
+    time limit when it has one, else ``reinforce.max_episode_frames``."""
+    steps = cfg.env.kwargs.get("max_episode_steps")
+    if steps:
+        return int(steps), "env.kwargs.max_episode_steps"
+    if cfg.env.id:
+        import gymnasium as gym
+
+        with contextlib.suppress(Exception):  # an id gymnasium does not know (envpool's own): no limit of its own
+            steps = gym.spec(cfg.env.id).max_episode_steps
+        if steps:
+            return int(steps), f"the time limit registered for {cfg.env.id} (env.kwargs.max_episode_steps)"
+    return cfg.reinforce.max_episode_frames, "reinforce.max_episode_frames"
+
+
+def resume_hint(trainer) -> str:
+    last = trainer.last_checkpoint
+    if last is None:
+        return "no checkpoint was saved before it (logger.checkpoint_interval): nothing to resume"
+    frames, path = last
+    iteration = frames // trainer.cfg.collector.frames_per_batch
+    return (f"the last good checkpoint is {path} (iteration {iteration}, {frames} frames): once the cause is "
+            f"fixed, continue with: pg-torchrl resume {path}")
+
+
+@contextlib.contextmanager
+def reported(trainer):
+    """Around a run: a fault raised inside becomes a :class:`RunFault` whose line says where it happened
+    and which checkpoint the run resumes from; the logs written so far are flushed (resume cuts them back
+    to the checkpoint)."""
+    from pg_torchrl.data import EpisodeTooLongError
+
+    def where() -> str:
+        return f"after iteration {trainer.iteration} ({trainer.frames} frames); {resume_hint(trainer)}"
+
+    try:
+        yield
+    except RunFault as err:
+        if not getattr(err, "placed", False):
+            err.args = (f"{err} {where()}",)
+            err.placed = True
+        _flush(trainer)
+        raise
+    except WriteError as err:
+        raise WriteFailed(f"{err} {where()}") from err
+    except EpisodeTooLongError as err:
+        steps, key = episode_limit(trainer.cfg)
+        _flush(trainer)
+        raise EpisodeNeverEnds(
+            f"{trainer.cfg.env.id or type(trainer.env).__name__}: env {err.env}'s episode reached {err.steps} "
+            f"steps without ending, past the limit of {steps} ({key}); critic-free REINFORCE trains on an "
+            "episode only once it ends: give the env a termination or a time limit, or set the limit "
+            f"{where()}") from None
+
+
+def _flush(trainer) -> None:
+    from pg_torchrl.app import logs
+
+    with contextlib.suppress(OSError):
+        logs.flush(trainer.logger)
+
+
+def watched(collector, trainer):
+    """The collector's batches, watched: an exception while collecting becomes :class:`EnvFailed` (in this
+    process) or :class:`WorkerDied` (a worker or actor), and worker processes are watched while the run goes
+    on (see the module docstring)."""
+    procs = list(getattr(collector, "procs", None) or ())
+    watch = _Watch(procs)
+    batches = iter(collector)
+    with watch:
+        while True:
+            try:
+                with watch.waiting():
+                    batch = next(batches)
+            except StopIteration:
+                return
+            except RunFault:
+                raise
+            except Exception as err:
+                raise _collection_fault(err, watch, trainer) from err
+            yield batch
+
+
+def _collection_fault(err: Exception, watch: "_Watch", trainer) -> Exception:
+    dead = watch.dead()
+    if dead:
+        return WorkerDied(dead)
+    first = (str(err).strip().splitlines() or [""])[0][:300]
+    if trainer.cfg.collector.backend == "ray":
+        if "Actor" in type(err).__name__ or "actor" in first.lower():
+            return WorkerDied(f"a Ray actor of the collector died ({type(err).__name__}: {first})")
+        return EnvFailed(f"a Ray actor's env raised {type(err).__name__}: {first}", err)
+    if trainer.in_process:
+        return EnvFailed(f"the env ({trainer.cfg.env.id or type(trainer.env).__name__}) raised "
+                         f"{type(err).__name__}: {first} while collecting iteration {trainer.iteration + 1},", err)
+    return err
+
+
+class _Watch:
+    """Polls worker processes from a thread; on a death or a stall, wakes the training thread with an
+    exception (a signal handler raising :class:`WorkerDied`)."""
+
+    def __init__(self, procs):
+        self.procs, self.cause, self.armed = procs, None, False
+        self.waiting_since, self.slowest, self.batches = None, 0.0, 0
+        self._stop = threading.Event()
+
+    def __enter__(self):
+        if not self.procs or threading.current_thread() is not threading.main_thread():
+            return self
+        self._previous = signal.signal(_WAKE, self._raise)
+        self.armed = True
+        self._thread = threading.Thread(target=self._poll, name="pg_torchrl-worker-watch", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.armed:
+            self.armed = False
+            self._stop.set()
+            self._thread.join()
+            signal.signal(_WAKE, self._previous)
+
+    @contextlib.contextmanager
+    def waiting(self):
+        self.waiting_since = time.monotonic()
+        try:
+            yield
+        finally:
+            seconds = time.monotonic() - self.waiting_since
+            self.waiting_since = None
+            if self.batches:  # the first batch includes starting the workers
+                self.slowest = max(self.slowest, seconds)
+            self.batches += 1
+
+    def dead(self) -> str | None:
+        for i, proc in enumerate(self.procs):
+            try:
+                code = proc.exitcode
+            except ValueError:  # closed by TorchRL after it found another one dead
+                continue
+            if code is not None:
+                return f"collector worker {i} (pid {proc.pid}) {_exit_reason(code)}"
+        return None
+
+    def _poll(self) -> None:
+        while not self._stop.wait(POLL_SECONDS):
+            cause = self.dead()
+            since = self.waiting_since
+            limit = max(STALL_MIN_SECONDS, STALL_FACTOR * self.slowest)
+            if cause is None and since is not None and self.batches > 1 and time.monotonic() - since > limit:
+                cause = (f"the collector workers sent no batch for {limit:.0f} s ({STALL_FACTOR:.0f} × the "
+                         f"slowest batch so far, {self.slowest:.1f} s): a worker is stuck")
+            if cause is not None:
+                self.cause = cause
+                signal.pthread_kill(threading.main_thread().ident, _WAKE)
+                return
+
+    def _raise(self, signum, frame):
+        if self.armed and self.cause is not None:
+            self.armed = False  # once: the shutdown that follows must not be interrupted
+            raise WorkerDied(self.cause)
+
+
+def _exit_reason(code: int) -> str:
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        hint = " (out of memory, or kill -9)" if -code == signal.SIGKILL else ""
+        return f"was killed by {name}{hint}"
+    return f"exited with code {code}" + (" (it raised: its traceback is above)" if code == 1 else "")
+
+
+def shutdown(collector) -> None:
+    """``collector.shutdown()``, then any worker process still alive is killed and reaped: no process is
+    left behind, also when a worker died and the shutdown could not talk to it."""
+    procs = list(getattr(collector, "procs", None) or ())
+    try:
+        collector.shutdown()
+    except Exception:
+        if not procs:
+            raise
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ValueError, OSError, AttributeError):
+                if proc.exitcode is None:
+                    proc.kill()
+                proc.join(timeout=5)
+
+
+_STDLIB = str(Path(traceback.__file__).parent)
+_PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "numpy", "pg_torchrl")
+
+
+def _is_library(filename: str) -> bool:
+    """A frame of Python's, of the stack's (torch, TorchRL, gymnasium, ...) or of pg_torchrl."""
+    parts = Path(filename).parts
+    if any(p in parts for p in _PACKAGES):
+        return True
+    return filename.startswith(_STDLIB) and not {"site-packages", "dist-packages"} & set(parts)
+
+
+def env_traceback(error: BaseException) -> str:
+    """The traceback of ``error`` from the env's own code: the frames in TorchRL, gymnasium, torch and
+    pg_torchrl left out (all of them when every frame is there)."""
+    frames = traceback.extract_tb(error.__traceback__)
+    own = [f for f in frames if not _is_library(f.filename)]
+    lines = ["Traceback (the env's code; most recent call last):\n", *traceback.format_list(own or frames)]
+    return "".join(lines + traceback.format_exception_only(type(error), error))
+
+
+def report(err: RunFault) -> int:
+    """Print ``err`` for the command line (the env's traceback first, for an env error) and return its
+    exit code."""
+    if isinstance(err, EnvFailed):
+        print(env_traceback(err.error), end="", file=sys.stderr)
+    print(f"error: {err}", file=sys.stderr)
+    return err.exit_code
