@@ -20,7 +20,7 @@ from tensordict import TensorDict
 import fault_envs
 from pg_torchrl.app import cli
 from pg_torchrl.app.checkpoint import load_checkpoint
-from pg_torchrl.data import EpisodeTooLongError, FinishedEpisodes
+from pg_torchrl.data import FinishedEpisodes
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 QUIET = ["logger.progress=false", "eval.interval=0", "eval.episodes=2", "logger.name=run"]
@@ -145,6 +145,8 @@ def test_an_episode_that_never_ends_stops_the_run_naming_the_limit(tmp_path, cap
 
 
 def test_finished_episodes_bound_their_carry():
+    from pg_torchrl.data import EpisodeTooLongError
+
     episodes = FinishedEpisodes(max_episode_steps=5)
     batch = TensorDict({"next": {"done": torch.zeros(2, 3, 1, dtype=torch.bool),
                                  "terminated": torch.zeros(2, 3, 1, dtype=torch.bool),
@@ -158,6 +160,27 @@ def _workers(me: psutil.Process) -> list[psutil.Process]:
     return [c for c in me.children(recursive=True) if "resource_tracker" not in " ".join(c.cmdline())]
 
 
+def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
+    import multiprocessing
+
+    from pg_torchrl.app import faults
+
+    ctx = multiprocessing.get_context("fork")
+    worker, queue = ctx.Process(target=time.sleep, args=(60,), daemon=True), ctx.Queue()
+    worker.start()
+    threading.Timer(0.5, os.kill, (worker.pid, 9)).start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(faults.WorkerDied, match=r"collector worker 0 \(pid \d+\) was killed by SIGKILL"):
+            with faults._Watch([worker]):
+                queue.get()  # nothing will ever come
+    finally:
+        worker.kill()
+        worker.join()
+    assert time.monotonic() - start < 5
+
+
+@pytest.mark.slow  # two starts of two worker processes: ~2 min on this 2-core machine
 def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_path, capsys):
     me = psutil.Process()
     before = {c.pid for c in _workers(me)}
