@@ -211,3 +211,20 @@ def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_p
     assert cli.main(["resume", str(ckpt), f"collector.total_frames={frames + 128}"]) == 0
     assert load_checkpoint(ckpt)["frames"] == frames + 128
     assert math.isfinite(load_checkpoint(ckpt)["history"]["eval_return"][-1])
+
+
+@pytest.mark.slow  # a start of two worker processes: ~1 min on this 2-core machine
+def test_an_env_error_in_a_worker_shows_its_traceback_and_names_the_worker(tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv(fault_envs.RAISE_AT, "40")  # worker processes inherit it: iteration 3 of 16 steps an env
+    run = ["env.id=fault_envs:Flaky-v0", "collector.num_workers=2", "env.num_envs=2", "collector.frames_per_batch=64",
+           "collector.total_frames=640", "logger.checkpoint_interval=2"]
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    assert _train(tmp_path, "ppo_cartpole.yaml", *run) == 4
+    err = capfd.readouterr().err
+    line = _error_line(err)
+    assert "EnvBug: the physics diverged at step 40" in err and "in _physics" in err  # printed by the worker
+    assert "collector worker " in line and "exited with code 1 (it raised: its traceback is above)" in line, line
+    assert "(iteration 2, 128 frames)" in line, line
+    assert {c.pid for c in _workers(me)} <= before
+    _assert_good_checkpoint(tmp_path / "run" / "checkpoint.pt", 128)

@@ -150,7 +150,7 @@ def watched(collector, trainer):
 
 
 def _collection_fault(err: Exception, watch: "_Watch", trainer) -> Exception:
-    dead = watch.dead()
+    dead = watch.cause or watch.dead()  # the watch's own finding: TorchRL may have closed the workers since
     if dead:
         return WorkerDied(dead)
     first = (str(err).strip().splitlines() or [""])[0][:300]
@@ -161,7 +161,7 @@ def _collection_fault(err: Exception, watch: "_Watch", trainer) -> Exception:
     if trainer.in_process:
         return EnvFailed(f"the env ({trainer.cfg.env.id or type(trainer.env).__name__}) raised "
                          f"{type(err).__name__}: {first} while collecting iteration {trainer.iteration + 1},", err)
-    return err
+    return WorkerDied(f"the collector's worker processes failed ({type(err).__name__}: {first})")
 
 
 class _Watch:
