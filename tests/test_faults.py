@@ -53,7 +53,7 @@ def test_an_env_error_shows_its_traceback_then_one_line_and_resumes_once_fixed(t
     line = _error_line(err)
     ckpt = tmp_path / "run" / "checkpoint.pt"
     assert "the env (fault_envs:Flaky-v0) raised EnvBug: the physics diverged at step 56" in line
-    assert "while collecting iteration 4, after iteration 3 (192 frames)" in line
+    assert "while collecting iteration 4; stopped after iteration 3 (192 frames)" in line
     assert f"the last good checkpoint is {ckpt} (iteration 2, 128 frames)" in line
     assert f"pg-torchrl resume {ckpt}" in line
     assert "in _physics" in err and "fault_envs.py" in err  # the env's own traceback
@@ -94,8 +94,8 @@ def test_a_full_disk_at_a_checkpoint_is_one_line_and_the_last_one_stays_good(tmp
     assert _train(tmp_path, "reinforce_cartpole.yaml", *run) == 5
     line = _error_line(capsys.readouterr().err)
     ckpt = tmp_path / "run" / "checkpoint.pt"
-    assert line.startswith(f"error: cannot write {ckpt}: No space left on device (ENOSPC) after iteration 4 "
-                           "(256 frames); the last good checkpoint is"), line
+    assert line.startswith(f"error: cannot write {ckpt}: No space left on device (ENOSPC); stopped after "
+                           "iteration 4 (256 frames); the last good checkpoint is"), line
     assert "(iteration 2, 128 frames)" in line
     _assert_good_checkpoint(ckpt, 128)
     monkeypatch.undo()  # space freed
@@ -119,7 +119,7 @@ def test_a_log_that_cannot_be_written_is_one_line_naming_it(tmp_path, monkeypatc
     assert _train(tmp_path, "reinforce_cartpole.yaml", *run) == 5
     line = _error_line(capsys.readouterr().err)
     assert "error: cannot write " in line and "eval" in line and ".csv: No space left on device" in line, line
-    assert "after iteration 3 (192 frames)" in line and "(iteration 2, 128 frames)" in line, line
+    assert "; stopped after iteration 3 (192 frames); " in line and "(iteration 2, 128 frames)" in line, line
     _assert_good_checkpoint(tmp_path / "run" / "checkpoint.pt", 128)
 
 

@@ -99,25 +99,25 @@ def reported(trainer):
     from pg_torchrl.data import EpisodeTooLongError
 
     def where() -> str:
-        return f"after iteration {trainer.iteration} ({trainer.frames} frames); {resume_hint(trainer)}"
+        return f"; stopped after iteration {trainer.iteration} ({trainer.frames} frames); {resume_hint(trainer)}"
 
     try:
         yield
     except RunFault as err:
         if not getattr(err, "placed", False):
-            err.args = (f"{err} {where()}",)
+            err.args = (f"{err}{where()}",)
             err.placed = True
         _flush(trainer)
         raise
     except WriteError as err:
-        raise WriteFailed(f"{err} {where()}") from err
+        raise WriteFailed(f"{err}{where()}") from err
     except EpisodeTooLongError as err:
         steps, key = episode_limit(trainer.cfg)
         _flush(trainer)
         raise EpisodeNeverEnds(
             f"{trainer.cfg.env.id or type(trainer.env).__name__}: env {err.env}'s episode reached {err.steps} "
             f"steps without ending, past the limit of {steps} ({key}); critic-free REINFORCE trains on an "
-            "episode only once it ends: give the env a termination or a time limit, or set the limit "
+            f"episode only once it ends: give the env a termination or a time limit, or raise {key}"
             f"{where()}") from None
 
 
@@ -160,7 +160,7 @@ def _collection_fault(err: Exception, watch: "_Watch", trainer) -> Exception:
         return EnvFailed(f"a Ray actor's env raised {type(err).__name__}: {first}", err)
     if trainer.in_process:
         return EnvFailed(f"the env ({trainer.cfg.env.id or type(trainer.env).__name__}) raised "
-                         f"{type(err).__name__}: {first} while collecting iteration {trainer.iteration + 1},", err)
+                         f"{type(err).__name__}: {first} while collecting iteration {trainer.iteration + 1}", err)
     return WorkerDied(f"the collector's worker processes failed ({type(err).__name__}: {first})")
 
 
