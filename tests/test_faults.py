@@ -144,6 +144,13 @@ def test_an_episode_that_never_ends_stops_the_run_naming_the_limit(tmp_path, cap
     _assert_good_checkpoint(tmp_path / "run" / "checkpoint.pt", 192)
 
 
+def test_the_episode_limit_is_checked_and_named():
+    from pg_torchrl.app.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match=r"reinforce.max_episode_frames=0.*an integer >= 1"):
+        load_config(CONFIGS / "reinforce_cartpole.yaml", ["reinforce.max_episode_frames=0"])
+
+
 def test_finished_episodes_bound_their_carry():
     from pg_torchrl.data import EpisodeTooLongError
 
