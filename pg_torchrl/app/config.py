@@ -125,6 +125,7 @@ class LoggerConfig:
     checkpoint_interval: int = 10  # iterations between checkpoints (0: only at the end)
     log_interval: int = 1  # iterations between logger writes
     progress: bool = True  # tqdm progress bar
+    print_every: int = 10  # without a bar (progress=false, or not a terminal): a plain line every N iterations; 0: none
     overwrite: bool = False  # train into an existing run directory (its checkpoint and logs are replaced)
 
 
