@@ -27,8 +27,12 @@ def plot_history(history, *, title: str, path: str | Path, episodes: int | None 
     """One run: training return (mean of the episodes finished in each batch) and deterministic
     evaluation return (mean ± std over the ``episodes`` evaluation episodes) against env steps.
 
-    Both often sit at the same value (CartPole's 500): the training line is drawn on top of the evaluation
-    markers and their error bars, so neither hides the other."""
+    A batch in which no episode finished has no training return (NaN); the line joins the batches that
+    have one, each marked with a dot, so a value that stands alone between such batches is drawn too (a line
+    through the NaNs would show only runs of consecutive values: MountainCar's curve would start late).
+    Both curves often sit at the same value (CartPole's 500): the training line is drawn on top of the
+    evaluation markers and their error bars, so neither hides the other, and the legend goes below the axes,
+    where it covers no curve. An empty history gives empty axes."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     if history.eval_frames:
@@ -36,7 +40,9 @@ def plot_history(history, *, title: str, path: str | Path, episodes: int | None 
         over = f"{episodes} episodes" if episodes is not None else "the evaluation episodes"
         ax.errorbar(history.eval_frames, m, yerr=s, fmt="s--", color="C1", markersize=6, capsize=3, zorder=2,
                     label=f"evaluation (deterministic, mean ± std over {over})")
-    ax.plot(history.frames, history.train_return, color="C0", linewidth=1.2, zorder=3,
+    frames, train = np.asarray(history.frames, dtype=float), np.asarray(history.train_return, dtype=float)
+    finite = np.isfinite(train)
+    ax.plot(frames[finite], train[finite], color="C0", linewidth=1.2, marker=".", markersize=3, zorder=3,
             label="training (mean return of the episodes finished in each batch)")
     return _finish(plt, fig, ax, "episode return (true)", title, path)
 
@@ -69,12 +75,13 @@ def plot_curves(
 
 
 def _finish(plt, fig, ax, ylabel: str, title: str, path: str | Path) -> Path:
-    """Labels, grid, legend; save (atomically) and close."""
+    """Labels, grid, the legend below the axes; save (atomically) and close."""
     ax.set_xlabel("env steps")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    entries = len(ax.get_legend_handles_labels()[1])
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False, ncol=1 if entries <= 2 else 2)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
