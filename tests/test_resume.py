@@ -208,7 +208,7 @@ def test_a_larger_budget_continues_the_annealing_without_a_jump(tmp_path):
     lr0 = half.optim.lr
     assert t.update.optimizer.param_groups[0]["lr"] == pytest.approx(lr0 * 0.5)
     resumed, _ = trainer_from_checkpoint(tmp_path / "half" / "checkpoint.pt", ["collector.total_frames=5120"],
-                                         resume=True)
+                                         resume=True, schedule="continue")
     logs = resumed.update(resumed_batch(resumed))
     assert logs["ppo/lr"] == pytest.approx(lr0 * 0.5 * (1 - 256 / (5120 - 1280)))
     assert not math.isclose(logs["ppo/lr"], lr0 * (1 - 6 * 256 / 5120))  # not the restarted schedule

@@ -1,8 +1,8 @@
 """pg-torchrl train | resume | evaluate | plot: policy-gradient training on TorchRL.
 
     pg-torchrl train configs/ppo_cartpole.yaml seed=3 ppo.target_kl=0.02
-    pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
-    pg-torchrl evaluate runs/<run>/checkpoint.pt --episodes 10
+    pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000] [--schedule stretch]
+    pg-torchrl evaluate runs/<run> --episodes 10
     pg-torchrl plot runs/<run>/checkpoint.pt
 
 Exit codes: 0 done; 1 the run or the evaluation went non-finite; 2 a bad config, file or command line (one
@@ -17,7 +17,7 @@ import sys
 from pg_torchrl.app.checkpoint import CheckpointError
 from pg_torchrl.app.config import ConfigError, load_config
 
-CHECKPOINT_HELP = "a run's checkpoint.pt, e.g. runs/<run>/checkpoint.pt"
+CHECKPOINT_HELP = "a run's checkpoint.pt, e.g. runs/<run>/checkpoint.pt, or its run directory"
 # the errors a user can fix (a config, a file, a missing extra): one line, exit code 2, no traceback
 USER_ERRORS = (CheckpointError, ConfigError, FileNotFoundError, FileExistsError, ImportError)
 
@@ -31,8 +31,11 @@ def _train(args: argparse.Namespace) -> int:
 def _resume(args: argparse.Namespace) -> int:
     from pg_torchrl.app.trainer import trainer_from_checkpoint
 
-    trainer, state = trainer_from_checkpoint(args.checkpoint, args.overrides, resume=True)
+    trainer, state = trainer_from_checkpoint(args.checkpoint, args.overrides, resume=True, schedule=args.schedule)
     print(f"resuming from iteration {state['iteration']} ({state['frames']} frames)", flush=True)
+    if state["frames"] >= trainer.cfg.collector.total_frames:
+        print(f"the run has reached collector.total_frames={trainer.cfg.collector.total_frames}: nothing to train "
+              "(extend it with collector.total_frames=<more>)", flush=True)
     return _run(trainer)
 
 
@@ -61,9 +64,9 @@ def _run(trainer) -> int:
             print(f"\ninterrupted at {trainer.frames} frames; nothing new was saved: the last checkpoint is "
                   f"{path} at {frames} frames (continue with: pg-torchrl resume {path})", file=sys.stderr)
         return 130
+    speed = f"{summary['fps']:.0f} frames/s" if summary["trained_frames"] else "no frames trained"
     print(f"final evaluation return: {summary['eval_return']:.1f} ± {summary['eval_return_std']:.1f} "
-          f"over {cfg.eval.episodes} episodes after {summary['frames']} frames "
-          f"({summary['fps']:.0f} frames/s)")
+          f"over {cfg.eval.episodes} episodes after {summary['frames']} frames ({speed})")
     if cfg.logger.backend == "none":
         print("logs:           none (logger.backend=none)")
     else:
@@ -145,6 +148,10 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParse
     p.add_argument("checkpoint", help=CHECKPOINT_HELP)
     p.add_argument("overrides", nargs="*", help="key=value, e.g. collector.total_frames=400000 (a larger budget, "
                                                 "rounded up to whole batches)")
+    p.add_argument("--schedule", choices=("stretch", "restart", "continue"), default=None,
+                   help="the lr / clip annealing when the budget changes: stretch (default; as if the new budget had "
+                        "been planned from the start), restart (from 1 at the resume to 0 at the new end), continue "
+                        "(from the factor reached, to 0 at the new end; refused if it reached 0)")
     p.set_defaults(func=_resume)
     p = commands["evaluate"] = sub.add_parser("evaluate",
                                               help="deterministic episodes of a checkpoint's policy, true return")

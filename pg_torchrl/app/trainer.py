@@ -20,10 +20,11 @@ from pg_torchrl.app import logs
 from pg_torchrl.app._io import atomic_write
 from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator
 from pg_torchrl.app.build import EnvFactory, build_parts
-from pg_torchrl.app.checkpoint import load_checkpoint, restore_run, run_state, save_checkpoint
+from pg_torchrl.app.checkpoint import CheckpointError, load_checkpoint, restore_run, run_state, save_checkpoint
 from pg_torchrl.app.collectors import make_collector
-from pg_torchrl.app.config import TrainConfig, check_resume, to_dict
+from pg_torchrl.app.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.app.evaluation import History, evaluate
+from pg_torchrl.app.progress import Progress
 from pg_torchrl.app.rundir import RunDir
 from pg_torchrl.envs import VectorGymEnv
 from pg_torchrl.models import reset_exploration_noise
@@ -52,8 +53,9 @@ class Trainer:
     ``run_dir``: where the run goes (default ``<logger.run_dir>/<logger.name or a unique name>``); a new run
     refuses a directory that already holds one unless ``logger.overwrite``. ``existing_run``: the directory
     of a checkpoint (resume, evaluate). ``lock`` (default: unless evaluating an existing run) holds a file
-    lock on the directory, refusing a second process. ``schedule``: ``(batch, factor)`` the annealing
-    continues from (a resumed run whose budget changed; see :func:`trainer_from_checkpoint`).
+    lock on the directory, refusing a second process; a run refused while it is built removes the directory
+    it created. ``schedule``: ``(batch, factor)`` the annealing continues from (a resumed run whose budget
+    changed; see :func:`trainer_from_checkpoint`); a factor of 0 with annealing on is refused (no step size).
     """
 
     def __init__(self, cfg: TrainConfig, *, env: EnvFactory | None = None, actor=None, critic=None,
@@ -70,6 +72,13 @@ class Trainer:
         self._wants_lock = lock if lock is not None else not existing_run
         if self._wants_lock:
             self.dir.lock()
+        try:
+            self._build(cfg, env, actor, critic, schedule)
+        except BaseException:
+            self.dir.discard()  # the lock file, and the directory if this run made it and wrote nothing else
+            raise
+
+    def _build(self, cfg: TrainConfig, env, actor, critic, schedule: tuple[int, float]) -> None:
         self.eval_seed = cfg.seed + 10_000
         self.parts = build_parts(cfg, env=env, actor=actor, critic=critic)
         self.env, self.eval_env = self.parts.env, self.parts.eval_env
@@ -83,6 +92,9 @@ class Trainer:
         self.loss = algorithm.loss(self.actor, self.critic, cfg).make_value_estimator(self.estimator)
         self.schedule = schedule
         c = cfg.collector
+        if schedule[1] <= 0 and annealed_keys(cfg):
+            raise ConfigError(f"the annealing of {', '.join(annealed_keys(cfg))} starts at factor {schedule[1]}: "
+                              "every batch would train with step size 0")
         self.update = algorithm.update(self.loss, cfg, linear_schedule(c.frames_per_batch, c.total_frames,
                                                                        start=schedule[0], factor=schedule[1]))
         self.logger = logs.make_logger(cfg.logger.backend, self.run_dir)
@@ -156,9 +168,10 @@ class Trainer:
         # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
         # (docs/benchmarks.md, "The fast paths"). Workers hold their own copy: synced after every update.
         sync_weights = not self.in_process or collector.policy is not self.actor
-        bar = _progress(cfg.collector.total_frames, cfg.logger.progress)
-        bar.update(self.frames)
+        bar = Progress(cfg.collector.total_frames, frames=self.frames, bar=cfg.logger.progress,
+                       print_every=cfg.logger.print_every)
         last_return = math.nan
+        final = None  # the final evaluation, before the bar closes: the bar shows the one the summary reports
         update_seconds, start_frames, run_seconds = 0.0, self.frames, 0.0  # run_seconds: this call's share
         start = tick = time.perf_counter()  # self.seconds counts collection and updates, not evaluations
         # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
@@ -193,23 +206,21 @@ class Trainer:
                         self.evaluate()
                     if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
                         self.checkpoint()
-                    bar.update(n)
-                    postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
-                    if self.history.eval_return:
-                        postfix["eval"] = f"{self.history.eval_return[-1]:.1f}"
-                    bar.set_postfix(postfix, refresh=False)  # tqdm redraws at its own pace
+                    bar.update(self.frames, _postfix(self.history, last_return, fps), iteration=self.iteration)
                     if stop.requested:
-                        raise TrainingInterrupted(stop.signal_name, self.frames, self.checkpoint())
+                        ckpt = self.checkpoint()
+                        self.plot()  # the learning curve of what the run has
+                        raise TrainingInterrupted(stop.signal_name, self.frames, ckpt)
                     tick = time.perf_counter()
+                final = self._final_evaluation()
+                fps = (self.frames - start_frames) / run_seconds if run_seconds else math.nan
+                bar.update(self.frames, _postfix(self.history, last_return, fps), iteration=self.iteration)
             finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
                 # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
                 bar.close()
                 collector.shutdown()
         train_seconds = time.perf_counter() - start
-        if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
-            eval_mean, eval_std = self.history.eval_return[-1], self.history.eval_std[-1]
-        else:
-            eval_mean, eval_std = self.evaluate()
+        eval_mean, eval_std = final
         ckpt = self.checkpoint()
         png = self.plot()
         return {
@@ -218,12 +229,19 @@ class Trainer:
             "frames": self.frames,
             "train_seconds": train_seconds,
             "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
-            # training frames/s: collection and updates, evaluations and checkpoints excluded
-            "fps": (self.frames - start_frames) / max(run_seconds, 1e-9),
+            "trained_frames": self.frames - start_frames,  # by this call (0: the budget was reached already)
+            # training frames/s: collection and updates, evaluations and checkpoints excluded (NaN: none trained)
+            "fps": (self.frames - start_frames) / run_seconds if run_seconds else math.nan,
             "run_dir": str(self.run_dir),
             "checkpoint": str(ckpt),
             "learning_curve": str(png),
         }
+
+    def _final_evaluation(self) -> tuple[float, float]:
+        """The last evaluation if it is of the current weights, else a new one."""
+        if self.history.eval_frames and self.history.eval_frames[-1] == self.frames:
+            return self.history.eval_return[-1], self.history.eval_std[-1]
+        return self.evaluate()
 
     def plot(self) -> Path:
         from pg_torchrl.app.plotting import plot_history
@@ -234,10 +252,21 @@ class Trainer:
         return path
 
 
-def _progress(total: int, enabled: bool):
-    from tqdm.auto import tqdm
+def _postfix(history: History, last_return: float, fps: float) -> dict[str, str]:
+    """What the progress output shows beside the frame count."""
+    postfix = {"return": f"{last_return:.1f}", "fps": f"{fps:.0f}"}
+    if history.eval_return:
+        postfix["eval"] = f"{history.eval_return[-1]:.1f}"
+    return postfix
 
-    return tqdm(total=total, unit="frames", disable=not enabled, dynamic_ncols=True)
+
+def annealed_keys(cfg: TrainConfig) -> list[str]:
+    """The config's annealing switches that are on (``ppo.anneal_lr``, ``ppo.anneal_clip``, ...)."""
+    section = getattr(cfg, cfg.algorithm, None)
+    if not dataclasses.is_dataclass(section):
+        return []
+    return [f"{cfg.algorithm}.{f.name}" for f in dataclasses.fields(section)
+            if f.name.startswith("anneal_") and getattr(section, f.name)]
 
 
 def _yaml(data: dict) -> str:
@@ -246,36 +275,60 @@ def _yaml(data: dict) -> str:
     return OmegaConf.to_yaml(OmegaConf.create(data))
 
 
+SCHEDULES = ("stretch", "restart", "continue")  # what a resume with a changed budget does to the annealing
+
+
 def trainer_from_checkpoint(
     path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, resume: bool = False,
-    env: EnvFactory | None = None, actor=None, critic=None,
+    env: EnvFactory | None = None, actor=None, critic=None, schedule: str | None = None,
 ) -> tuple[Trainer, dict]:
-    """Rebuild a Trainer from a checkpoint: its config (with ``key=value`` overrides, e.g.
-    ``eval.episodes=20`` or a larger ``collector.total_frames``), networks and observation statistics;
-    with ``resume=True`` also everything else, so that ``train()`` continues the run exactly, in the
-    checkpoint's directory (its logs cut back to the checkpoint). ``env``, ``actor``, ``critic``: a run
-    trained on parts of the caller's own gets them again (the networks' weights are loaded into them).
+    """Rebuild a Trainer from a checkpoint (``path``: the file, or a run directory holding
+    ``checkpoint.pt``): its config (with ``key=value`` overrides, e.g. ``eval.episodes=20`` or a larger
+    ``collector.total_frames``), networks and observation statistics; with ``resume=True`` also everything
+    else, so that ``train()`` continues the run exactly, in the checkpoint's directory (its logs cut back to
+    the checkpoint). ``env``, ``actor``, ``critic``: a run trained on parts of the caller's own gets them
+    again (the networks' weights are loaded into them).
 
-    Budget rule on resume: a smaller ``collector.total_frames`` than the checkpoint's frames is refused; a
-    larger one continues the annealing from where it was: the factor the checkpoint's schedule had reached
-    decays linearly from there to 0 at the new end (no jump)."""
+    Budget rule on resume: a smaller ``collector.total_frames`` than the checkpoint's frames is refused. At
+    the same budget the annealing continues exactly. A changed budget, with N = the new total, i the batch
+    (0-based) and k the checkpoint's batch count, sets the annealing factor by ``schedule``:
+
+    - ``"stretch"`` (the default; SB3's rule for a run continued with more timesteps): the schedule of a run
+      planned for N from the start, ``1 − (i+1)·frames_per_batch/N`` — a jump up at the resume;
+    - ``"restart"``: ``1 − (i+1−k)·frames_per_batch/(N − k·frames_per_batch)`` — 1 at the resume, 0 at N;
+    - ``"continue"``: the factor f the checkpoint had reached, decaying linearly from there to 0 at N (no
+      jump); refused when f is 0 and annealing is on (a finished run: every new batch at step size 0).
+
+    The anchor is saved in the new checkpoints, so a later resume at the same budget stays exact."""
     from pg_torchrl.app.config import apply_overrides, from_dict
 
+    path = Path(path)
+    if path.is_dir():  # a run directory
+        if not (path / "checkpoint.pt").is_file():
+            raise CheckpointError(f"{path}: not a file, and a directory without a checkpoint.pt")
+        path = path / "checkpoint.pt"
+    if schedule is not None and schedule not in SCHEDULES:
+        raise ConfigError(f"schedule {schedule!r}: expected one of {', '.join(SCHEDULES)}")
     state = load_checkpoint(path)
     saved = from_dict(state["config"])
     cfg = apply_overrides(saved, overrides)
-    schedule = (0, 1.0)
+    resume_schedule = (0, 1.0)
     if resume:
         check_resume(saved, cfg, state["frames"])
         anchor = state["schedule"]
-        schedule = (anchor["start"], anchor["factor"])
-        if cfg.collector.total_frames != anchor["total_frames"] and state["iteration"]:
-            fpb = cfg.collector.frames_per_batch
+        resume_schedule = (anchor["start"], anchor["factor"])
+        k, fpb = state["iteration"], cfg.collector.frames_per_batch
+        if (schedule is not None or cfg.collector.total_frames != anchor["total_frames"]) and k:
             before = linear_schedule(fpb, anchor["total_frames"], start=anchor["start"], factor=anchor["factor"])
-            schedule = (state["iteration"], before(state["iteration"] - 1))
+            resume_schedule = {"stretch": (0, 1.0), "restart": (k, 1.0), "continue": (k, before(k - 1))}[schedule or "stretch"]
+            if resume_schedule[1] <= 0 and annealed_keys(cfg) and cfg.collector.total_frames > state["frames"]:
+                raise ConfigError(
+                    f"--schedule continue: the annealing ({', '.join(annealed_keys(cfg))}) had reached 0 at "
+                    f"{state['frames']} frames, so every new batch would train with step size 0; use --schedule "
+                    "stretch (the default) or restart")
     else:
         cfg.logger.backend = "none"
-    trainer = Trainer(cfg, env=env, actor=actor, critic=critic, run_dir=Path(path).parent, existing_run=True,
-                      lock=resume, schedule=schedule)
+    trainer = Trainer(cfg, env=env, actor=actor, critic=critic, run_dir=path.parent, existing_run=True,
+                      lock=resume, schedule=resume_schedule)
     trainer.load_state_dict(state, weights_only=not resume)
     return trainer, state
