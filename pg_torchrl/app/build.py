@@ -74,20 +74,22 @@ def build_parts(cfg, *, env: EnvFactory | None = None, actor=None, critic=None) 
         obs_norm.frozen() if isinstance(obs_norm, RunningObsNorm) else obs_norm.clone()
     if env is None:
         train_env = make_env(e.id, e.num_envs, seed=cfg.seed, obs_norm=obs_norm, reward_shaping=shaping,
-                             reward_norm=reward_norm, backend=e.backend, clip_actions=clip, gym_kwargs=kwargs)
+                             reward_norm=reward_norm, backend=e.backend, clip_actions=clip, gym_kwargs=kwargs,
+                             check_finite=e.check_finite)
         eval_env = make_env(e.id, cfg.eval.episodes, obs_norm=eval_obs_norm, clip_actions=clip,
-                            gym_kwargs=kwargs)  # envs: on the CPU
+                            gym_kwargs=kwargs, check_finite=e.check_finite)  # envs: on the CPU
         # a worker's envs: everything of the training env but reward normalization, whose statistics must
         # stay in this process (the checkpoint holds them): it is applied to each batch there instead
         worker = functools.partial(make_env, e.id, e.num_envs, obs_norm=obs_norm, reward_shaping=shaping,
-                                   backend=e.backend, clip_actions=clip, gym_kwargs=kwargs)
+                                   backend=e.backend, clip_actions=clip, gym_kwargs=kwargs,
+                                   check_finite=e.check_finite)
     else:
         train_env = add_run_transforms(base, reward_shaping=shaping, reward_norm=reward_norm, obs_norm=obs_norm,
-                                       clip_actions=clip)
+                                       clip_actions=clip, check_finite=e.check_finite)
         train_env.set_seed(cfg.seed)
         eval_env = add_run_transforms(_own_env(env, cfg.eval.episodes, cfg.seed + 10_000, "env"),
-                                      obs_norm=eval_obs_norm, clip_actions=clip)
-        worker = functools.partial(_own_worker_env, env, e.num_envs, shaping, obs_norm, clip)
+                                      obs_norm=eval_obs_norm, clip_actions=clip, check_finite=e.check_finite)
+        worker = functools.partial(_own_worker_env, env, e.num_envs, shaping, obs_norm, clip, e.check_finite)
     actor, critic = _networks(cfg, train_env, actor, critic)
     return Parts(train_env, eval_env, actor, critic, obs_norm, eval_obs_norm, reward_norm, worker)
 
@@ -132,10 +134,10 @@ def _own_env(make: EnvFactory, num_envs: int, seed: int | None, name: str) -> En
     return env
 
 
-def _own_worker_env(make: EnvFactory, num_envs: int, shaping, obs_norm, clip: bool) -> EnvBase:
+def _own_worker_env(make: EnvFactory, num_envs: int, shaping, obs_norm, clip: bool, check_finite: bool) -> EnvBase:
     """In a worker: the user's env with the run's transforms (the collector seeds it)."""
     return add_run_transforms(_own_env(make, num_envs, None, "env"), reward_shaping=shaping, obs_norm=obs_norm,
-                              clip_actions=clip)
+                              clip_actions=clip, check_finite=check_finite)
 
 
 def _obs_shape(env_id: str, kwargs: dict, env: EnvBase | None) -> tuple[int, ...]:

@@ -50,6 +50,7 @@ class EnvConfig:
     shaping_scale: float = 1.0  # Φ = shaping_scale · potential; γ is the estimator's
     normalize_reward: bool = False  # training rewards ÷ running std of the discounted return (SB3's VecNormalize)
     reward_clip: float = 10.0  # the normalized reward is clipped to ±reward_clip
+    check_finite: bool = True  # a NaN/inf observation or reward from the env stops the run, naming key, env, step
 
 
 @dataclass

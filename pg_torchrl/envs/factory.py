@@ -9,6 +9,7 @@ from torchrl.data import Bounded
 from torchrl.envs import Compose, EnvBase, ObservationNorm, Transform, TransformedEnv
 
 from pg_torchrl.envs.envpool import EnvpoolEnv, check_envpool_id
+from pg_torchrl.envs.fused import FiniteCheck, can_fuse
 from pg_torchrl.envs.vector import VectorGymEnv, check_env_id, make_vector_env
 
 __all__ = ["ClipAction", "BACKENDS", "make_env", "add_run_transforms", "fit_obs_norm"]
@@ -41,6 +42,7 @@ def make_env(
     device: str | torch.device = "cpu",
     clip_actions: bool = False,
     gym_kwargs: dict | None = None,
+    check_finite: bool = True,
 ) -> EnvBase:
     """``num_envs`` copies of ``env_id`` (``gymnasium.make(env_id, **gym_kwargs)``; gymnasium's
     ``module:EnvId`` form imports ``module`` first) stepped together, wrapped in a ``TransformedEnv`` with
@@ -67,14 +69,30 @@ def make_env(
     keeps the sample. Otherwise the env receives the sample as it is (gymnasium's classic-control and MuJoCo
     envs then apply their own bounds, but MountainCarContinuous and MuJoCo charge their action cost on the
     unclipped value).
+
+    On ``"vector"`` the transforms run inside :class:`VectorGymEnv`'s step on the whole numpy batch (the same
+    arithmetic on the same statistics, :mod:`~pg_torchrl.envs.fused`) when each has a numpy twin; otherwise,
+    and on the other backends, as TorchRL transforms.
+
+    ``check_finite`` (default on): a NaN or infinite observation or reward raises
+    :class:`~pg_torchrl.envs.fused.NonFiniteEnvData` naming the key, the env index, the step and ``env_id``,
+    before any transform or the policy sees it (VectorGymEnv's own vectorized check; :class:`FiniteCheck`,
+    first, on the other backends).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     check_env_id(env_id)
     gym_kwargs = dict(gym_kwargs or {})
     if backend == "vector":
+        given = [t for t in (reward_shaping, reward_norm, obs_norm) if t is not None]
+        fused = all(can_fuse(t) for t in given)
         env: EnvBase = VectorGymEnv(make_vector_env(env_id, num_envs, **gym_kwargs), device=device,
-                                    clip_actions=clip_actions)
+                                    clip_actions=clip_actions, transforms=given if fused else (),
+                                    check_finite=check_finite, env_id=env_id)
+        if fused:
+            if seed is not None:
+                env.set_seed(seed)
+            return env
     elif backend == "envpool":
         check_envpool_id(env_id)
         threads = min(num_envs, os.cpu_count() or 1)
@@ -91,23 +109,28 @@ def make_env(
                                                       **gym_kwargs))
     own_clip = backend in ("vector", "envpool")  # VectorGymEnv and EnvpoolEnv clip in their own step
     env = add_run_transforms(env, reward_shaping=reward_shaping, reward_norm=reward_norm, obs_norm=obs_norm,
-                             clip_actions=clip_actions and not own_clip)
+                             clip_actions=clip_actions and not own_clip,
+                             check_finite=check_finite and backend != "vector", env_id=env_id)
     if seed is not None:
         env.set_seed(seed)
     return env
 
 
 def add_run_transforms(env: EnvBase, *, reward_shaping: Transform | None = None, reward_norm: Transform | None = None,
-                       obs_norm: Transform | None = None, clip_actions: bool = False) -> EnvBase:
+                       obs_norm: Transform | None = None, clip_actions: bool = False, check_finite: bool = True,
+                       env_id: str | None = None) -> EnvBase:
     """``env`` with what a run needs of it, as a ``TransformedEnv`` when anything is added: ``StepCounter``
     and ``RewardSum`` when it does not write ``"step_count"`` / ``"episode_reward"`` itself (so
-    ``"episode_reward"`` is the true return), :class:`ClipAction` when ``clip_actions`` and its actions are a
-    bounded box, then ``reward_shaping``, ``reward_norm`` and ``obs_norm`` in that order. Any TorchRL
-    ``EnvBase`` with an ``"observation"`` key serves."""
+    ``"episode_reward"`` is the true return), :class:`FiniteCheck` when ``check_finite`` (on the raw data,
+    naming ``env_id``), :class:`ClipAction` when ``clip_actions`` and its actions are a bounded box, then
+    ``reward_shaping``, ``reward_norm`` and ``obs_norm`` in that order. Any TorchRL ``EnvBase`` with an
+    ``"observation"`` key serves."""
     from torchrl.envs import RewardSum, StepCounter
 
     keys = env.observation_spec.keys()
     transforms = [t() for key, t in (("step_count", StepCounter), ("episode_reward", RewardSum)) if key not in keys]
+    if check_finite:
+        transforms.append(FiniteCheck(env_id))
     if clip_actions and isinstance(env.action_spec, Bounded):
         transforms.append(ClipAction())
     if reward_shaping is not None:  # after RewardSum: "episode_reward" stays the true return

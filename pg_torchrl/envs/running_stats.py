@@ -8,9 +8,10 @@ Merging n new rows with mean x̄ and variance s² into (μ, σ², N):
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-__all__ = ["update_moments_"]
+__all__ = ["update_moments_", "update_moments_np_"]
 
 
 @torch.no_grad()
@@ -22,3 +23,14 @@ def update_moments_(mean: torch.Tensor, var: torch.Tensor, count: torch.Tensor, 
     mean.copy_(mean + delta * n / total)  # eq. (1)
     var.copy_(m2 / total)  # eq. (2)
     count.copy_(total)
+
+
+def update_moments_np_(mean: np.ndarray, var: np.ndarray, count: np.ndarray, x: np.ndarray) -> None:
+    """Eqs. (1)–(2) in place on numpy arrays (views of the statistics tensors: the vector env's numpy path,
+    :mod:`~pg_torchrl.envs.fused`)."""
+    batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+    delta, total = batch_mean - mean, count + n
+    m2 = var * count + batch_var * n + delta * delta * count * n / total
+    mean[...] = mean + delta * n / total  # eq. (1)
+    var[...] = m2 / total  # eq. (2)
+    count[...] = total

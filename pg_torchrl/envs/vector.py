@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import pickle
+from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -21,9 +22,10 @@ import torch
 from gymnasium.vector import AutoresetMode
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.envs import EnvBase, Transform
 
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
+from pg_torchrl.envs.fused import StepArrays, changes_observation, check_finite, numpy_step
 from pg_torchrl.envs.state import env_modules, physics_state, safe_unpickle, set_physics_state
 
 __all__ = ["VectorGymEnv", "make_vector_env", "check_env_id"]
@@ -91,10 +93,19 @@ class VectorGymEnv(EnvBase):
         vec_env: e.g. from :func:`make_vector_env`.
         clip_actions: continuous actions reach the env clipped to its box (the batch keeps the sampled
             action, whose log-probability the losses use); ``False``: as they are.
+        transforms: the run's per-step transforms, applied in this order on the whole numpy batch inside
+            the step (:mod:`~pg_torchrl.envs.fused`; the fast ``step_and_maybe_reset`` stays): any of
+            ``PotentialShaping``, ``RewardNormalization``, ``RunningObsNorm`` and TorchRL's
+            ``ObservationNorm``. Their statistics stay in the transform objects.
+        check_finite: a NaN or infinite observation or reward raises
+            :class:`~pg_torchrl.envs.fused.NonFiniteEnvData` (naming the key, env index, step and
+            ``env_id``) before any transform or the policy sees it.
+        env_id: named in that error (default: the vector env's spec id, if any).
     """
 
     def __init__(self, vec_env: gym.vector.VectorEnv, *, device: str | torch.device = "cpu",
-                 clip_actions: bool = True):
+                 clip_actions: bool = True, transforms: Sequence[Transform] = (), check_finite: bool = True,
+                 env_id: str | None = None):
         mode = vec_env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.DISABLED:
             raise ValueError(
@@ -104,8 +115,16 @@ class VectorGymEnv(EnvBase):
         n = vec_env.num_envs
         super().__init__(device=device, batch_size=torch.Size([n]))
         self.vec_env = vec_env
+        self.transforms = list(transforms)
+        self._pipeline = [numpy_step(t) for t in self.transforms]  # raises naming one without a numpy twin
+        obs_spec = _space_to_spec(vec_env.single_observation_space, (n,), name="observation")
+        if any(changes_observation(t) for t in self.transforms):  # normalized values leave the box
+            obs_spec = Unbounded(shape=obs_spec.shape, dtype=obs_spec.dtype)
+        self.check_finite = bool(check_finite)
+        self.env_id = env_id if env_id is not None else getattr(getattr(vec_env, "spec", None), "id", None)
+        self._steps = 0  # steps taken since construction (what a non-finite error names)
         self.observation_spec = Composite(
-            observation=_space_to_spec(vec_env.single_observation_space, (n,), name="observation"),
+            observation=obs_spec,
             episode_reward=Unbounded(shape=(n, 1), dtype=torch.float32),
             step_count=Unbounded(shape=(n, 1), dtype=torch.int64),
             shape=(n,),
@@ -139,6 +158,10 @@ class VectorGymEnv(EnvBase):
             "step_count": torch.as_tensor(self._length).reshape(-1, 1).clone(),
         }
 
+    def _check(self, obs: np.ndarray, reward: np.ndarray | None) -> None:
+        if self.check_finite:
+            check_finite(obs, reward, step=self._steps, env_id=self.env_id, episode_step=self._length)
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None and self._restore is not None:
@@ -153,10 +176,14 @@ class VectorGymEnv(EnvBase):
             obs, _ = self.vec_env.reset(options={"reset_mask": mask})
             self._return[mask] = 0.0
             self._length[mask] = 0
+        self._check(obs, None)
         self._last_obs = obs
+        out = np.asarray(obs, dtype=np.float32)
+        for twin in self._pipeline:  # the transforms' reset: normalized, not counted
+            out = twin.reset(out)
         zeros = np.zeros(self.batch_size[0], dtype=bool)
         return TensorDict(
-            {"observation": self._obs(obs), **self._flags(zeros, zeros), **self._episode_stats()},
+            {"observation": self._obs(out), **self._flags(zeros, zeros), **self._episode_stats()},
             batch_size=self.batch_size,
             device=self.device,
         )
@@ -168,13 +195,22 @@ class VectorGymEnv(EnvBase):
         elif not self._discrete:
             action = action.astype(self.vec_env.single_action_space.dtype, copy=False)
         obs, reward, terminated, truncated, _ = self.vec_env.step(action)
-        self._last_obs = obs
+        self._steps += 1
+        self._check(obs, reward)  # before anything (statistics, policy) sees them
+        prev, self._last_obs = self._last_obs, obs
         self._return += reward
         self._length += 1
+        out, r = np.asarray(obs, dtype=np.float32), np.asarray(reward, dtype=np.float32)
+        if self._pipeline:  # shaping, reward and observation normalization on the whole batch, in order
+            s = StepArrays(prev, out, r, np.asarray(terminated, dtype=bool),
+                           np.logical_or(terminated, truncated))
+            for twin in self._pipeline:
+                twin.step(s)
+            out, r = s.obs, s.reward
         return TensorDict(
             {
-                "observation": self._obs(obs),
-                "reward": torch.as_tensor(reward, dtype=torch.float32).reshape(-1, 1),
+                "observation": self._obs(out),
+                "reward": torch.as_tensor(r).reshape(-1, 1),
                 **self._flags(terminated, truncated),
                 **self._episode_stats(),
             },

@@ -1,0 +1,202 @@
+"""The per-step transforms on the whole ``[num_envs, ...]`` numpy batch, inside :class:`~pg_torchrl.envs.VectorGymEnv`'s
+step, and the check that the env's data are finite.
+
+A TorchRL ``TransformedEnv`` runs each transform as a few torch ops on a batch of one to eight rows, between
+TensorDict gets and sets, and it loses the vector env's fast ``step_and_maybe_reset``: on one MuJoCo env
+that is more than the simulation (docs/benchmarks.md). Here each transform of the library has a numpy twin
+that does the same arithmetic on the arrays the gymnasium vector env returned, before they become tensors:
+
+- :class:`~pg_torchrl.envs.shaping.PotentialShaping`: r ← r + γ Φ(s') − Φ(s), Φ on the raw observations;
+- :class:`~pg_torchrl.envs.reward_norm.RewardNormalization`: its eqs. (1)–(4);
+- :class:`~pg_torchrl.envs.obs_norm.RunningObsNorm`: its eqs. (1)–(3) (a frozen twin: eq. (3) only);
+- TorchRL's ``ObservationNorm`` on ``"observation"`` (the fitted ``env.normalize_obs``).
+
+The twins read and write the transforms' own buffers through numpy views (``Tensor.numpy()`` shares
+memory), so the statistics stay where the checkpoint, the frozen evaluation twin and ``load_state_dict``
+find them. Dtypes follow the torch path: observations and rewards are cast to float32 first, statistics are
+float64, outputs float32. The other backends keep the transforms as TorchRL transforms
+(:func:`~pg_torchrl.envs.factory.add_run_transforms`).
+
+:class:`NonFiniteEnvData` is what a NaN or an infinity in an observation or a reward raises, before it
+reaches the statistics, the policy or the weights: :func:`check_finite` on the numpy batch (VectorGymEnv),
+:class:`FiniteCheck` as a TorchRL transform on the other backends.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import ObservationNorm, Transform
+
+from pg_torchrl.envs.obs_norm import RunningObsNorm
+from pg_torchrl.envs.reward_norm import RewardNormalization
+from pg_torchrl.envs.running_stats import update_moments_np_
+from pg_torchrl.envs.shaping import PotentialShaping
+
+__all__ = ["NonFiniteEnvData", "check_finite", "FiniteCheck", "numpy_step", "can_fuse", "StepArrays"]
+
+
+class NonFiniteEnvData(ValueError):
+    """An env returned a NaN or infinite observation or reward (names the key, the env index, the step and,
+    where known, the env id)."""
+
+
+def _raise(key: str, values: np.ndarray, step: int, env_id: str | None, episode_step=None) -> None:
+    rows = ~np.isfinite(values.reshape(values.shape[0], -1)).all(1)
+    i = int(np.flatnonzero(rows)[0])
+    bad = values.reshape(values.shape[0], -1)[i]
+    value = bad[~np.isfinite(bad)][0]
+    env = f"env {env_id!r}" if env_id else "the env"
+    ep = "" if episode_step is None else f", episode step {int(episode_step[i])}"
+    raise NonFiniteEnvData(
+        f"{env} returned a non-finite {key} ({value}) at env index {i}, step {step}{ep} "
+        f"({int(rows.sum())} of {values.shape[0]} envs); stopped before it reached the policy "
+        "(check_finite=False turns this check off)")
+
+
+def check_finite(obs: np.ndarray, reward: np.ndarray | None, *, step: int, env_id: str | None = None,
+                 episode_step: np.ndarray | None = None) -> None:
+    """Raise :class:`NonFiniteEnvData` if ``obs`` (``[num_envs, ...]``) or ``reward`` (``[num_envs]``)
+    holds a NaN or an infinity. One vectorized test per array on the finite path."""
+    if not np.isfinite(obs).all():
+        _raise("observation", np.asarray(obs), step, env_id, episode_step)
+    if reward is not None and not np.isfinite(reward).all():
+        _raise("reward", np.asarray(reward), step, env_id, episode_step)
+
+
+class FiniteCheck(Transform):
+    """:func:`check_finite` as a TorchRL transform (the backends other than VectorGymEnv): ``"observation"``
+    and ``"reward"`` after every step, ``"observation"`` after every reset, on the raw data (place it first).
+    ``step``: the steps this transform has seen."""
+
+    def __init__(self, env_id: str | None = None, observation_key="observation", reward_key="reward"):
+        super().__init__(in_keys=[], out_keys=[])
+        self.env_id, self.observation_key, self.reward_key = env_id, observation_key, reward_key
+        self.steps = 0
+
+    def _check(self, td: TensorDictBase, keys) -> None:
+        for key in keys:
+            value = td.get(key, None)
+            if value is not None and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                flat = value.detach().cpu().reshape(td.batch_size.numel(), -1).numpy()
+                count = td.get("step_count", None)
+                _raise(key, flat, self.steps, self.env_id,
+                       None if count is None else count.detach().cpu().reshape(-1).numpy())
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self.steps += 1
+        self._check(next_tensordict, (self.observation_key, self.reward_key))
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self._check(tensordict_reset, (self.observation_key,))
+        return tensordict_reset
+
+
+class StepArrays:
+    """One step of the whole batch as the numpy twins see it: ``prev_obs`` (raw, before the step), ``obs``
+    (float32, raw until an observation transform replaces it), ``reward`` (float32 ``[n]``), ``terminated``
+    and ``done`` (bool ``[n]``)."""
+
+    __slots__ = ("prev_obs", "obs", "reward", "terminated", "done")
+
+    def __init__(self, prev_obs, obs, reward, terminated, done):
+        self.prev_obs, self.obs, self.reward, self.terminated, self.done = prev_obs, obs, reward, terminated, done
+
+
+class _Shaping:
+    def __init__(self, t: PotentialShaping):
+        self.t = t
+
+    def step(self, s: StepArrays) -> None:
+        t = self.t  # Φ is the user's torch function: called on zero-copy views
+        phi = t.potential(torch.from_numpy(np.asarray(s.prev_obs, dtype=np.float32)))
+        phi_next = t.potential(torch.from_numpy(s.obs))
+        if t.zero_at_termination:
+            phi_next = phi_next.masked_fill(torch.from_numpy(s.terminated).reshape(phi_next.shape), 0.0)
+        s.reward = s.reward + (t.gamma * phi_next - phi).numpy().astype(np.float32).reshape(s.reward.shape)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return obs
+
+
+class _RewardNorm:
+    def __init__(self, t: RewardNormalization):
+        self.t = t
+
+    def step(self, s: StepArrays) -> None:
+        t = self.t
+        returns, var = t.returns.numpy(), t.var.numpy()
+        r = s.reward.astype(np.float64)
+        if r.shape[0] != returns.shape[0]:
+            raise ValueError(f"RewardNormalization was built for {returns.shape[0]} envs, the reward has "
+                             f"{r.shape[0]} entries")
+        returns *= t.gamma  # eq. (1)
+        returns += r
+        update_moments_np_(t.mean.numpy(), var, t.count.numpy(), returns)  # eq. (2)
+        s.reward = np.clip(r / np.sqrt(var + t.epsilon), -t.clip, t.clip).astype(np.float32)  # eq. (3)
+        returns[s.done] = 0.0  # eq. (4)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return obs
+
+
+class _RunningObsNorm:
+    def __init__(self, t: RunningObsNorm):
+        self.t = t
+
+    def _normalize(self, obs: np.ndarray) -> np.ndarray:  # eq. (3)
+        t = self.t
+        out = (obs.astype(np.float64) - t.mean.numpy()) / np.sqrt(t.var.numpy() + t.epsilon)
+        return np.clip(out, -t.clip, t.clip).astype(np.float32)
+
+    def step(self, s: StepArrays) -> None:
+        t = self.t
+        if t.update_stats:  # eqs. (1)–(2)
+            mean = t.mean.numpy()
+            update_moments_np_(mean, t.var.numpy(), t.count.numpy(),
+                               s.obs.reshape(-1, *mean.shape).astype(np.float64))
+        s.obs = self._normalize(s.obs)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:
+        return self._normalize(obs)  # normalized, not counted
+
+
+class _FixedObsNorm:
+    def __init__(self, t: ObservationNorm):
+        self.t = t
+
+    def step(self, s: StepArrays) -> None:
+        s.obs = self.reset(s.obs)
+
+    def reset(self, obs: np.ndarray) -> np.ndarray:  # TorchRL's own affine map, on a zero-copy view
+        return self.t._apply_transform(torch.from_numpy(obs)).numpy()
+
+
+_TWINS = {PotentialShaping: _Shaping, RewardNormalization: _RewardNorm, RunningObsNorm: _RunningObsNorm,
+          ObservationNorm: _FixedObsNorm}
+
+
+def can_fuse(transform: Transform) -> bool:
+    """Whether :func:`numpy_step` has a twin for ``transform`` (exactly these classes, on their default keys)."""
+    kind = type(transform)
+    if kind not in _TWINS:
+        return False
+    if kind in (RunningObsNorm, ObservationNorm):
+        return list(transform.in_keys) == ["observation"] and list(transform.out_keys) == ["observation"] \
+            and (kind is RunningObsNorm or transform.initialized)
+    if kind is PotentialShaping:
+        return transform.observation_key == "observation" and transform.reward_key == "reward"
+    return transform.reward_key == "reward" and transform.done_key == "done"
+
+
+def numpy_step(transform: Transform):
+    """The numpy twin of ``transform`` (``step(StepArrays)`` in place, ``reset(obs) -> obs``)."""
+    if not can_fuse(transform):
+        raise ValueError(f"{type(transform).__name__} has no numpy twin (the fusable ones: "
+                         f"{sorted(k.__name__ for k in _TWINS)} on their default keys)")
+    return _TWINS[type(transform)](transform)
+
+
+def changes_observation(transform: Transform) -> bool:
+    return isinstance(transform, (RunningObsNorm, ObservationNorm))
