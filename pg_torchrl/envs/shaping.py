@@ -76,10 +76,14 @@ class PotentialShaping(Transform):
         self.potential, self.gamma = potential, float(gamma)
         self.zero_at_termination = zero_at_termination
         self.observation_key, self.reward_key = observation_key, reward_key
+        self._phi: Tensor | None = None  # Φ of the raw observation each env shows now
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        phi = self.potential(tensordict.get(self.observation_key))
+        # Φ(s) of the raw observation this transform saw last (the root's may be normalized by a later
+        # transform); the root's when it has seen none
+        phi = self._phi if self._phi is not None else self.potential(tensordict.get(self.observation_key))
         phi_next = self.potential(next_tensordict.get(self.observation_key))
+        self._phi = phi_next  # Φ(s) of the next step (rows that reset get theirs in _reset)
         if self.zero_at_termination:
             terminated = next_tensordict.get("terminated", None)
             if terminated is not None:
@@ -89,4 +93,10 @@ class PotentialShaping(Transform):
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        phi = self.potential(tensordict_reset.get(self.observation_key))  # raw: before any observation transform
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None or self._phi is None or self._phi.shape != phi.shape:
+            self._phi = phi
+        else:  # a partial reset: the reset rows start over
+            self._phi = torch.where(mask.reshape(phi.shape[0], *[1] * (phi.ndim - 1)), phi, self._phi)
         return tensordict_reset

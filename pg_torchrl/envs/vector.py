@@ -159,8 +159,9 @@ class VectorGymEnv(EnvBase):
         }
 
     def _check(self, obs: np.ndarray, reward: np.ndarray | None) -> None:
-        if self.check_finite:
-            check_finite(obs, reward, step=self._steps, env_id=self.env_id, episode_step=self._length)
+        if self.check_finite:  # after a step, each env's episode step is one more than its length so far
+            check_finite(obs, reward, step=self._steps, env_id=self.env_id,
+                         episode_step=self._length + (reward is not None))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)

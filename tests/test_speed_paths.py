@@ -1,0 +1,185 @@
+"""The fast paths: the run's transforms fused into VectorGymEnv's numpy step (the same numbers as the TorchRL
+transforms, on the same statistics, with the fast step_and_maybe_reset kept), the finite check on the env's
+data (NonFiniteEnvData naming key, env index, step and env id; off with check_finite=False / env.check_finite),
+and the PPO minibatch path."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase
+
+from pg_torchrl.app.config import load_config
+from pg_torchrl.app.trainer import Trainer
+from pg_torchrl.envs import (
+    NonFiniteEnvData,
+    PotentialShaping,
+    RewardNormalization,
+    RunningObsNorm,
+    VectorGymEnv,
+    add_run_transforms,
+    fit_obs_norm,
+    make_env,
+    make_potential,
+    make_vector_env,
+)
+
+
+class NaNAtStep(gym.Env):
+    """Observations of ones, reward 1; the ``bad``-th instance seeded (0-based, counted in ``seeded``) returns
+    a NaN (or ``value``) ``key`` at its ``at``-th step (1-based) of each episode."""
+
+    seeded = 0
+
+    def __init__(self, at: int = 3, bad: int = 1, key: str = "observation", value: float = float("nan")):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.at, self.bad, self.key, self.value, self.t, self.index = at, bad, key, value, 0, None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:  # the vector env and SerialEnv seed their sub-envs in order
+            self.index, NaNAtStep.seeded = NaNAtStep.seeded, NaNAtStep.seeded + 1
+        self.t = 0
+        return np.ones(3, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        hit = self.index == self.bad and self.t == self.at
+        obs = np.ones(3, np.float32)
+        if hit and self.key == "observation":
+            obs[1] = self.value
+        return obs, self.value if hit and self.key == "reward" else 1.0, False, False, {}
+
+
+gym.register("NaNAtStep-v0", entry_point=NaNAtStep, max_episode_steps=20)
+
+
+def _rollout(env, steps, seed=0):
+    torch.manual_seed(seed)
+    return env.rollout(steps, break_when_any_done=False)
+
+
+def _same(a, b):
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in b.keys(True, True):
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=str(key))
+
+
+def test_fused_normalizations_equal_the_torchrl_transforms_bit_for_bit():
+    """Pendulum (truncations every 200 steps: resets inside): running observation and reward normalization
+    fused into VectorGymEnv give the TransformedEnv's observations, rewards and statistics exactly."""
+    def build(fused):
+        obs_norm, reward_norm = RunningObsNorm((3,)), RewardNormalization(gamma=0.99, num_envs=4)
+        if fused:
+            env = make_env("Pendulum-v1", 4, seed=0, obs_norm=obs_norm, reward_norm=reward_norm)
+        else:
+            env = add_run_transforms(VectorGymEnv(make_vector_env("Pendulum-v1", 4), check_finite=False),
+                                     reward_norm=reward_norm, obs_norm=obs_norm, check_finite=False)
+            env.set_seed(0)
+        return env, obs_norm, reward_norm
+
+    (fused, on1, rn1), (stock, on2, rn2) = build(True), build(False)
+    assert isinstance(fused, VectorGymEnv) and fused.transforms == [rn1, on1]
+    _same(_rollout(fused, 450), _rollout(stock, 450))
+    for a, b in ((on1, on2), (rn1, rn2)):
+        for name, value in b.state_dict().items():
+            torch.testing.assert_close(a.state_dict()[name], value, rtol=0, atol=0, msg=name)
+    assert float(on1.count) == pytest.approx(450 * 4 + 1e-4)
+
+
+def test_fused_frozen_twin_normalizes_with_the_training_statistics_and_never_counts():
+    train = RunningObsNorm((3,))
+    env = make_env("Pendulum-v1", 2, seed=0, obs_norm=train)
+    _rollout(env, 50)
+    mean, count = train.mean.clone(), float(train.count)
+    eval_env = make_env("Pendulum-v1", 2, seed=1, obs_norm=train.frozen())
+    raw_env = make_env("Pendulum-v1", 2, seed=1)
+    ours, raw = _rollout(eval_env, 30), _rollout(raw_env, 30)
+    assert float(train.count) == count and torch.equal(train.mean, mean)
+    torch.testing.assert_close(ours["next", "observation"], train.normalize(raw["next", "observation"]))
+    train.load_state_dict({"mean": mean + 1.0, "var": train.var.clone(), "count": train.count.clone()})
+    again = eval_env.reset()  # loading copies in place: the fused twin reads the new statistics
+    torch.testing.assert_close(again["observation"], train.normalize(raw_env.reset()["observation"]))
+
+
+def test_fused_shaping_uses_raw_observations_under_observation_normalization():
+    """Φ(s) and Φ(s') both of the raw observations, also with a (fitted) ObservationNorm after the shaping;
+    the fused path and the TorchRL transforms agree; "episode_reward" is the true return."""
+    torch.manual_seed(0)
+    phi = make_potential("height", 30.0)
+    norm = fit_obs_norm("MountainCar-v0", steps=50)
+
+    def build(fused):
+        shaping = PotentialShaping(phi, gamma=0.99)
+        if fused:
+            return make_env("MountainCar-v0", 3, seed=0, reward_shaping=shaping, obs_norm=norm.clone())
+        env = add_run_transforms(VectorGymEnv(make_vector_env("MountainCar-v0", 3)), reward_shaping=shaping,
+                                 obs_norm=norm.clone())
+        env.set_seed(0)
+        return env
+
+    fused, stock, raw_env = build(True), build(False), make_env("MountainCar-v0", 3, seed=0)
+    assert isinstance(fused, VectorGymEnv)
+    ours, theirs, raw = _rollout(fused, 60), _rollout(stock, 60), _rollout(raw_env, 60)
+    _same(ours, theirs)
+    s, s_next = raw["observation"], raw["next", "observation"]
+    want = raw["next", "reward"] + 0.99 * phi(s_next).masked_fill(raw["next", "terminated"], 0.0) - phi(s)
+    torch.testing.assert_close(ours["next", "reward"], want)
+    torch.testing.assert_close(ours["next", "episode_reward"], raw["next", "episode_reward"], rtol=0, atol=0)
+    torch.testing.assert_close(ours["next", "observation"], norm(raw.get("next").clone())["observation"])
+
+
+def test_fused_env_keeps_the_fast_step_and_maybe_reset(monkeypatch):
+    """A collector over the fused env never takes EnvBase's generic step_and_maybe_reset."""
+    env = make_env("Pendulum-v1", 2, seed=0, obs_norm=RunningObsNorm((3,)),
+                   reward_norm=RewardNormalization(gamma=0.99, num_envs=2))
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the generic EnvBase.step_and_maybe_reset ran")
+
+    monkeypatch.setattr(EnvBase, "step_and_maybe_reset", refuse)
+    collector = Collector(env, None, frames_per_batch=420, total_frames=420, auto_register_policy_transforms=False)
+    (batch,) = list(collector)
+    collector.shutdown()
+    assert batch["next", "done"].any()  # resets inside the batch
+
+
+@pytest.mark.parametrize("key", ["observation", "reward"])
+@pytest.mark.parametrize("backend", ["vector", "serial"])
+def test_non_finite_env_data_names_key_env_index_step_and_env_id(key, backend):
+    NaNAtStep.seeded = 0
+    env = make_env("NaNAtStep-v0", 3, seed=0, backend=backend, gym_kwargs={"at": 4, "bad": 1, "key": key})
+    env.reset()
+    with pytest.raises(NonFiniteEnvData) as err:
+        env.rollout(10, auto_reset=False, tensordict=env.reset())
+    message = str(err.value)
+    assert "\n" not in message
+    for part in (f"non-finite {key} (nan)", "env index 1, step 4, episode step 4", "'NaNAtStep-v0'"):
+        assert part in message, (part, message)
+
+
+def test_non_finite_infinity_and_the_check_off():
+    NaNAtStep.seeded = 0
+    env = make_env("NaNAtStep-v0", 2, seed=0, gym_kwargs={"at": 2, "bad": 0, "value": float("inf")})
+    with pytest.raises(NonFiniteEnvData, match=r"non-finite observation \(inf\) at env index 0, step 2"):
+        env.rollout(5, break_when_any_done=False)
+    NaNAtStep.seeded = 0
+    env = make_env("NaNAtStep-v0", 2, seed=0, gym_kwargs={"at": 2, "bad": 0}, check_finite=False)
+    obs = env.rollout(5, break_when_any_done=False)["next", "observation"]
+    assert torch.isnan(obs[0, 1]).any() and isinstance(NonFiniteEnvData("x"), ValueError)
+
+
+def test_trainer_stops_on_non_finite_env_data_and_the_config_turns_it_off(tmp_path):
+    common = ["env.id=NaNAtStep-v0", "env.num_envs=2", "env.kwargs={at: 5, bad: 1}", "collector.frames_per_batch=16",
+              "collector.total_frames=32", "logger.backend=none", "logger.progress=false",
+              "logger.checkpoint_interval=0", "eval.interval=0", f"logger.run_dir={tmp_path}"]
+    NaNAtStep.seeded = 0
+    trainer = Trainer(load_config("configs/a2c_cartpole.yaml", [*common, "logger.name=on"]))
+    with pytest.raises(NonFiniteEnvData, match="env index 1, step 5"):
+        trainer.train()
+    trainer.close()
+    NaNAtStep.seeded = 0
+    off = Trainer(load_config("configs/a2c_cartpole.yaml", [*common, "logger.name=off", "env.check_finite=false"]))
+    assert off.env.check_finite is False and off.eval_env.check_finite is False
+    off.close()
