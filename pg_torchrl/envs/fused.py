@@ -120,20 +120,35 @@ class _Shaping:
         return obs
 
 
-class _RewardNorm:
-    def __init__(self, t: RewardNormalization):
-        self.t = t
+class _Views:
+    """Numpy views of a transform's statistics buffers, taken again if a buffer was replaced (loading a
+    state_dict copies in place and keeps them)."""
+
+    names: tuple[str, ...] = ()
+
+    def __init__(self, t: Transform):
+        self.t, self._tensors, self._arrays = t, None, None
+
+    def views(self) -> tuple[np.ndarray, ...]:
+        tensors = tuple(getattr(self.t, name) for name in self.names)
+        if self._tensors is None or any(a is not b for a, b in zip(tensors, self._tensors)):
+            self._tensors, self._arrays = tensors, tuple(x.numpy() for x in tensors)
+        return self._arrays
+
+
+class _RewardNorm(_Views):
+    names = ("returns", "mean", "var", "count")
 
     def step(self, s: StepArrays) -> None:
         t = self.t
-        returns, var = t.returns.numpy(), t.var.numpy()
+        returns, mean, var, count = self.views()
         r = s.reward.astype(np.float64)
         if r.shape[0] != returns.shape[0]:
             raise ValueError(f"RewardNormalization was built for {returns.shape[0]} envs, the reward has "
                              f"{r.shape[0]} entries")
         returns *= t.gamma  # eq. (1)
         returns += r
-        update_moments_np_(t.mean.numpy(), var, t.count.numpy(), returns)  # eq. (2)
+        update_moments_np_(mean, var, count, returns)  # eq. (2)
         s.reward = np.clip(r / np.sqrt(var + t.epsilon), -t.clip, t.clip).astype(np.float32)  # eq. (3)
         returns[s.done] = 0.0  # eq. (4)
 
@@ -141,25 +156,23 @@ class _RewardNorm:
         return obs
 
 
-class _RunningObsNorm:
-    def __init__(self, t: RunningObsNorm):
-        self.t = t
+class _RunningObsNorm(_Views):
+    names = ("mean", "var", "count")
 
-    def _normalize(self, obs: np.ndarray) -> np.ndarray:  # eq. (3)
+    def _normalize(self, obs: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:  # eq. (3)
         t = self.t
-        out = (obs.astype(np.float64) - t.mean.numpy()) / np.sqrt(t.var.numpy() + t.epsilon)
+        out = (obs.astype(np.float64) - mean) / np.sqrt(var + t.epsilon)
         return np.clip(out, -t.clip, t.clip).astype(np.float32)
 
     def step(self, s: StepArrays) -> None:
-        t = self.t
-        if t.update_stats:  # eqs. (1)–(2)
-            mean = t.mean.numpy()
-            update_moments_np_(mean, t.var.numpy(), t.count.numpy(),
-                               s.obs.reshape(-1, *mean.shape).astype(np.float64))
-        s.obs = self._normalize(s.obs)
+        mean, var, count = self.views()
+        if self.t.update_stats:  # eqs. (1)–(2)
+            update_moments_np_(mean, var, count, s.obs.reshape(-1, *mean.shape).astype(np.float64))
+        s.obs = self._normalize(s.obs, mean, var)
 
     def reset(self, obs: np.ndarray) -> np.ndarray:
-        return self._normalize(obs)  # normalized, not counted
+        mean, var, _ = self.views()
+        return self._normalize(obs, mean, var)  # normalized, not counted
 
 
 class _FixedObsNorm:

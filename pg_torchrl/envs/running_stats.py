@@ -27,8 +27,12 @@ def update_moments_(mean: torch.Tensor, var: torch.Tensor, count: torch.Tensor, 
 
 def update_moments_np_(mean: np.ndarray, var: np.ndarray, count: np.ndarray, x: np.ndarray) -> None:
     """Eqs. (1)–(2) in place on numpy arrays (views of the statistics tensors: the vector env's numpy path,
-    :mod:`~pg_torchrl.envs.fused`)."""
-    batch_mean, batch_var, n = x.mean(0), x.var(0), x.shape[0]
+    :mod:`~pg_torchrl.envs.fused`). ``x.mean(0)`` and ``x.var(0)`` spelled as numpy computes them, without
+    their Python-level overhead (a third of the cost on one row)."""
+    n = x.shape[0]
+    batch_mean = np.add.reduce(x, axis=0) / n
+    dev = x - batch_mean
+    batch_var = np.add.reduce(dev * dev, axis=0) / n
     delta, total = batch_mean - mean, count + n
     m2 = var * count + batch_var * n + delta * delta * count * n / total
     mean[...] = mean + delta * n / total  # eq. (1)

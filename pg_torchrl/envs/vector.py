@@ -145,21 +145,23 @@ class VectorGymEnv(EnvBase):
         self._bounds = None if self._discrete or not clip_actions else (space.low, space.high)
 
     def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
-        te = torch.as_tensor(terminated, dtype=torch.bool).reshape(-1, 1)
-        tr = torch.as_tensor(truncated, dtype=torch.bool).reshape(-1, 1)
-        return {"done": te | tr, "terminated": te, "truncated": tr}
+        te = np.array(terminated, dtype=bool).reshape(-1, 1)  # copies: the tensors share their memory
+        tr = np.array(truncated, dtype=bool).reshape(-1, 1)
+        return {"done": torch.from_numpy(te | tr), "terminated": torch.from_numpy(te),
+                "truncated": torch.from_numpy(tr)}
 
     def _obs(self, obs: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(obs, dtype=torch.float32, device=self.device)
 
     def _episode_stats(self) -> dict[str, torch.Tensor]:
         return {
-            "episode_reward": torch.as_tensor(self._return, dtype=torch.float32).reshape(-1, 1),
-            "step_count": torch.as_tensor(self._length).reshape(-1, 1).clone(),
+            "episode_reward": torch.from_numpy(self._return.astype(np.float32).reshape(-1, 1)),
+            "step_count": torch.from_numpy(self._length.reshape(-1, 1).copy()),
         }
 
     def _check(self, obs: np.ndarray, reward: np.ndarray | None) -> None:
-        if self.check_finite:  # after a step, each env's episode step is one more than its length so far
+        if self.check_finite and not (np.isfinite(obs).all() and (reward is None or np.isfinite(reward).all())):
+            # the error: after a step, each env's episode step is one more than its length so far
             check_finite(obs, reward, step=self._steps, env_id=self.env_id,
                          episode_step=self._length + (reward is not None))
 
@@ -201,7 +203,7 @@ class VectorGymEnv(EnvBase):
         prev, self._last_obs = self._last_obs, obs
         self._return += reward
         self._length += 1
-        out, r = np.asarray(obs, dtype=np.float32), np.asarray(reward, dtype=np.float32)
+        out, r = np.array(obs, dtype=np.float32), np.array(reward, dtype=np.float32)  # copies, as above
         if self._pipeline:  # shaping, reward and observation normalization on the whole batch, in order
             s = StepArrays(prev, out, r, np.asarray(terminated, dtype=bool),
                            np.logical_or(terminated, truncated))
@@ -211,7 +213,7 @@ class VectorGymEnv(EnvBase):
         return TensorDict(
             {
                 "observation": self._obs(out),
-                "reward": torch.as_tensor(r).reshape(-1, 1),
+                "reward": torch.from_numpy(r.reshape(-1, 1)),
                 **self._flags(terminated, truncated),
                 **self._episode_stats(),
             },

@@ -1,0 +1,146 @@
+"""The fast paths' measurements, run through ``python -m benchmarks.breakdown <part>`` (1 torch thread, rounds
+interleaved, medians):
+
+  collector    one Collector step at RL Zoo's MuJoCo setting (Hopper-v5, 1 env, running observation and
+               reward normalization, 256×256 tanh-normal policy): the transforms fused into VectorGymEnv's
+               step, the same transforms as TorchRL transforms (TransformedEnv), and a plain gymnasium loop
+               with the same policy (no normalization)
+  finite-check one Collector step of CartPole ×8 (64×64 policy) with env.check_finite on and off
+  minibatch    one PPO minibatch step (256 of 2048, configs/ppo_cartpole.yaml's loss: slice, loss, backward,
+               clip, Adam) as PPOUpdate runs it, against bare torch on the same networks and tensors; and
+               Adam fused=True against foreach=True (the same step)
+"""
+from __future__ import annotations
+
+import torch
+
+from benchmarks.breakdown import _interleaved
+
+__all__ = ["part_collector", "part_finite_check", "part_minibatch"]
+
+
+def _collector(env, actor, frames):
+    from torchrl.collectors import Collector
+
+    c = Collector(env, actor, frames_per_batch=frames, total_frames=-1, auto_register_policy_transforms=False,
+                  track_traj_ids=False)
+    return c, iter(c)
+
+
+def _table(title: str, rows: list[tuple[str, float, float]], ref: str) -> None:
+    print(f"## {title}\n\n| what | ms per step | / {ref} |\n|---|---:|---:|")
+    for name, ms, base in rows:
+        print(f"| {name} | {ms:.3f} | {ms / base:.2f}× |")
+    print()
+
+
+def part_collector(rounds: int, env_id: str = "Hopper-v5", steps: int = 64) -> None:
+    import gymnasium as gym
+
+    from pg_torchrl.envs import RewardNormalization, RunningObsNorm, VectorGymEnv, add_run_transforms, make_env
+    from pg_torchrl.envs import make_vector_env
+    from pg_torchrl.models import make_actor
+
+    torch.manual_seed(0)
+    shape = gym.make(env_id).observation_space.shape
+
+    def norms():
+        return dict(obs_norm=RunningObsNorm(shape), reward_norm=RewardNormalization(gamma=0.99, num_envs=1))
+
+    fused = make_env(env_id, 1, seed=0, **norms())
+    stock = add_run_transforms(VectorGymEnv(make_vector_env(env_id, 1), check_finite=False), **norms())
+    stock.set_seed(0)
+    actor = make_actor(fused, hidden_sizes=(256, 256))
+    collectors = {"fused": _collector(fused, actor, steps), "torchrl": _collector(stock, actor, steps)}
+    net = actor.module[0].module  # obs -> (loc, scale) as the actor computes them
+    plain_env = gym.make(env_id)
+    obs = [plain_env.reset(seed=0)[0]]
+
+    def plain():  # the same policy's forward and tanh-normal sample, gymnasium's step, its reset
+        with torch.no_grad():
+            for _ in range(steps):
+                loc, scale = net(torch.as_tensor(obs[0], dtype=torch.float32)[None])
+                dist = torch.distributions.Normal(loc, scale)
+                u = dist.sample()
+                dist.log_prob(u)
+                o, _, te, tr, _ = plain_env.step(torch.tanh(u)[0].numpy())
+                obs[0] = plain_env.reset()[0] if te or tr else o
+
+    fns = {name: (lambda it=it: next(it)) for name, (_, it) in collectors.items()}
+    m = _interleaved({**fns, "plain": plain}, rounds, calls=5, per_call=steps)
+    for c, _ in collectors.values():
+        c.shutdown()
+    _table(f"collector step, {env_id} × 1, obs + reward normalization: median of {rounds} interleaved rounds",
+           [("fused into VectorGymEnv", m["fused"], m["plain"]), ("TorchRL transforms", m["torchrl"], m["plain"]),
+            ("plain gymnasium loop, same policy", m["plain"], m["plain"])], "plain")
+
+
+def part_finite_check(rounds: int, steps: int = 32) -> None:
+    from pg_torchrl.envs import make_env
+    from pg_torchrl.models import make_actor
+
+    torch.manual_seed(0)
+    on, off = make_env("CartPole-v1", 8, seed=0), make_env("CartPole-v1", 8, seed=0, check_finite=False)
+    actor = make_actor(on)
+    collectors = {"on": _collector(on, actor, 8 * steps), "off": _collector(off, actor, 8 * steps)}
+    m = _interleaved({name: (lambda it=it: next(it)) for name, (_, it) in collectors.items()}, rounds, calls=20,
+                     per_call=steps)
+    for c, _ in collectors.values():
+        c.shutdown()
+    _table(f"finite check, CartPole × 8 collector step: median of {rounds} interleaved rounds",
+           [("check_finite on", m["on"], m["off"]), ("check_finite off", m["off"], m["off"])], "off")
+
+
+def part_minibatch(rounds: int, n: int = 2048, size: int = 256) -> None:
+    from torchrl.objectives.value import GAE
+
+    from pg_torchrl.data import Minibatches
+    from pg_torchrl.envs import make_env
+    from pg_torchrl.models import make_actor_critic
+    from pg_torchrl.objectives import PPOClipLoss
+    from pg_torchrl.updates import gradient_step
+
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 8, seed=0)
+    actor, critic = make_actor_critic(env)
+    c, it = _collector(env, actor, n)
+    batch = next(it)
+    c.shutdown()
+    GAE(gamma=0.98, lmbda=0.8, value_network=critic, vectorized=True)(batch)
+    loss = PPOClipLoss(actor, critic, normalize_advantage=True)
+    flat = batch.reshape(-1).select(*loss.in_keys)
+    params = list(loss.parameters())
+    optims = {kind: torch.optim.Adam(params, lr=1e-5, eps=1e-5, **{kind: True}) for kind in ("fused", "foreach")}
+    minibatches = Minibatches(epochs=10**9, num_minibatches=n // size)
+    ours_mb = minibatches(flat)
+    net, cnet = actor.module[0].module, critic.module
+    obs, act, old = flat["observation"], flat["action"], flat["action_log_prob"]
+    adv, tgt = flat["advantage"].squeeze(-1), flat["value_target"].squeeze(-1)
+    perm, pos = [torch.randperm(n)], [0]
+
+    def plain():
+        if pos[0] + size > n:
+            perm[0], pos[0] = torch.randperm(n), 0
+        idx = perm[0][pos[0]:pos[0] + size]
+        pos[0] += size
+        o, a_, lp, ad, tg = obs[idx], act[idx], old[idx], adv[idx], tgt[idx]
+        logits = net(o)
+        logp = torch.log_softmax(logits, -1).gather(-1, a_[:, None]).squeeze(-1)
+        r = (logp - lp).exp()
+        a = (ad - ad.mean()) / (ad.std() + 1e-8)
+        objective = -torch.minimum(r * a, r.clamp(0.8, 1.2) * a).mean()
+        entropy = torch.distributions.Categorical(logits=logits).entropy().mean()
+        total = objective + 0.5 * (cnet(o).squeeze(-1) - tg).pow(2).mean() - 0.0 * entropy
+        optims["fused"].zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.5)
+        optims["fused"].step()
+
+    def ours(kind="fused"):
+        gradient_step(loss.terms(next(ours_mb), diagnostics=False), optims[kind], params, 0.5, 1)
+
+    m = _interleaved({"ours": ours, "plain": plain, "ours_foreach": lambda: ours("foreach")}, rounds, calls=100)
+    _table(f"PPO minibatch step ({size} of {n}, CartPole 64×64): median of {rounds} interleaved rounds",
+           [("pg_torchrl (Minibatches + loss.terms + gradient_step), Adam fused", m["ours"], m["plain"]),
+            ("the same, Adam foreach", m["ours_foreach"], m["plain"]),
+            ("bare torch, Adam fused", m["plain"], m["plain"])], "bare torch")
