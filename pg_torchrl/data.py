@@ -166,6 +166,7 @@ class Minibatches:
             self._rb.extend(batch)
         for _ in range(self.epochs):
             epoch = self._rb.sample()  # the whole batch in a random order: one pass without replacement
-            for i in range(num):  # slicing it is much cheaper than one buffer sample per minibatch
-                yield epoch[i * size : (i + 1) * size]
+            # one split of it (views) is much cheaper than one buffer sample per minibatch, and cheaper than
+            # `num` slicings; a short last piece (n not a multiple of num) is dropped, as drop_last does
+            yield from epoch.split(size)[:num]
 

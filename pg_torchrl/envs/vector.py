@@ -8,7 +8,10 @@ so TorchRL's collector drives the (partial) resets as it does for any batched en
 ``truncated`` are kept apart. It also keeps each episode's running true return and length
 (``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and ``StepCounter`` transforms write)
 in numpy, which is cheaper than the two transforms (docs/benchmarks.md, "The fast paths and what they were
-measured to save").
+measured to save"). The run's per-step transforms (shaping, reward and observation normalization) run
+inside its step on the same numpy arrays (:mod:`~pg_torchrl.envs.fused`), so its fast
+``step_and_maybe_reset`` stays, and a NaN or infinite observation or reward stops it there
+(:class:`~pg_torchrl.envs.fused.NonFiniteEnvData`).
 """
 from __future__ import annotations
 
