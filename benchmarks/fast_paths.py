@@ -80,13 +80,16 @@ def part_finite_check(rounds: int, steps: int = 32) -> None:
     from pg_torchrl.models import make_actor
 
     torch.manual_seed(0)
-    on, off = make_env("CartPole-v1", 8, seed=0), make_env("CartPole-v1", 8, seed=0, check_finite=False)
-    actor = make_actor(on)
-    collectors = {"on": _collector(on, actor, 8 * steps), "off": _collector(off, actor, 8 * steps)}
-    m = _interleaved({name: (lambda it=it: next(it)) for name, (_, it) in collectors.items()}, rounds, calls=20,
-                     per_call=steps)
-    for c, _ in collectors.values():
-        c.shutdown()
+    env = make_env("CartPole-v1", 8, seed=0)
+    actor = make_actor(env)
+    c, it = _collector(env, actor, 8 * steps)
+
+    def batch(check: bool):  # one collector over one env: only the flag differs between the two
+        env.check_finite = check
+        next(it)
+
+    m = _interleaved({"on": lambda: batch(True), "off": lambda: batch(False)}, rounds, calls=20, per_call=steps)
+    c.shutdown()
     _table(f"finite check, CartPole × 8 collector step: median of {rounds} interleaved rounds",
            [("check_finite on", m["on"], m["off"]), ("check_finite off", m["off"], m["off"])], "off")
 

@@ -16,6 +16,7 @@ inside its step on the same numpy arrays (:mod:`~pg_torchrl.envs.fused`), so its
 from __future__ import annotations
 
 import importlib
+import math
 import pickle
 from collections.abc import Sequence
 
@@ -163,7 +164,12 @@ class VectorGymEnv(EnvBase):
         }
 
     def _check(self, obs: np.ndarray, reward: np.ndarray | None) -> None:
-        if self.check_finite and not (np.isfinite(obs).all() and (reward is None or np.isfinite(reward).all())):
+        # one float64 sum over both: NaN or ±inf anywhere makes it non-finite (a finite sum that overflows
+        # only costs the exact check, which raises on a non-finite entry alone)
+        if not self.check_finite:
+            return
+        total = np.add.reduce(obs, axis=None, dtype=np.float64) + (0.0 if reward is None else np.add.reduce(reward))
+        if not math.isfinite(total):
             # the error: after a step, each env's episode step is one more than its length so far
             check_finite(obs, reward, step=self._steps, env_id=self.env_id,
                          episode_step=self._length + (reward is not None))
