@@ -5,6 +5,7 @@ the cause and where it happened, and the checkpoint it can resume from; nothing 
 |---|---|---|
 | the env raises (in this process) | stops; the env's own traceback, then the line | 3 |
 | an episode never ends (critic-free REINFORCE) | stops once it holds ``max_episode_steps`` steps | 3 |
+| the env returns a NaN / infinite observation or reward | stops before the policy sees it, naming key, env, step | 3 |
 | a worker process / Ray actor dies or stalls | stops within seconds; the other workers shut down | 4 |
 | a checkpoint, log, config or figure cannot be written | stops; no temporary file is left | 5 |
 
@@ -27,7 +28,7 @@ from pathlib import Path
 
 from pg_torchrl.app._io import WriteError
 
-__all__ = ["RunFault", "EnvFailed", "EpisodeNeverEnds", "WorkerDied", "WriteFailed", "episode_limit",
+__all__ = ["RunFault", "EnvFailed", "NonFiniteData", "EpisodeNeverEnds", "WorkerDied", "WriteFailed", "episode_limit",
            "reported", "watched", "shutdown", "report"]
 
 POLL_SECONDS = 0.25
@@ -47,6 +48,10 @@ class EnvFailed(RunFault):
     def __init__(self, message: str, error: BaseException):
         super().__init__(message)
         self.error = error
+
+
+class NonFiniteData(RunFault):
+    """The env returned a NaN or infinite observation or reward (``env.check_finite``)."""
 
 
 class EpisodeNeverEnds(RunFault):
@@ -97,6 +102,7 @@ def reported(trainer):
     and which checkpoint the run resumes from; the logs written so far are flushed (resume cuts them back
     to the checkpoint)."""
     from pg_torchrl.data import EpisodeTooLongError
+    from pg_torchrl.envs import NonFiniteEnvData
 
     def where() -> str:
         return f"; stopped after iteration {trainer.iteration} ({trainer.frames} frames); {resume_hint(trainer)}"
@@ -111,6 +117,9 @@ def reported(trainer):
         raise
     except WriteError as err:
         raise WriteFailed(f"{err}{where()}") from err
+    except NonFiniteEnvData as err:  # our check, not the env's code: one line, no traceback
+        _flush(trainer)
+        raise NonFiniteData(f"{err}{where()}") from None
     except EpisodeTooLongError as err:
         steps, key = episode_limit(trainer.cfg)
         _flush(trainer)
@@ -132,6 +141,8 @@ def watched(collector, trainer):
     """The collector's batches, watched: an exception while collecting becomes :class:`EnvFailed` (in this
     process) or :class:`WorkerDied` (a worker or actor), and worker processes are watched while the run goes
     on (see the module docstring)."""
+    from pg_torchrl.envs import NonFiniteEnvData
+
     procs = list(getattr(collector, "procs", None) or ())
     watch = _Watch(procs)
     batches = iter(collector)
@@ -142,7 +153,7 @@ def watched(collector, trainer):
                     batch = next(batches)
             except StopIteration:
                 return
-            except RunFault:
+            except (RunFault, NonFiniteEnvData):  # NonFiniteEnvData: placed by reported()
                 raise
             except Exception as err:
                 raise _collection_fault(err, watch, trainer) from err
@@ -244,6 +255,8 @@ def _exit_reason(code: int) -> str:
 def shutdown(collector) -> None:
     """``collector.shutdown()``, then any worker process still alive is killed and reaped: no process is
     left behind, also when a worker died and the shutdown could not talk to it."""
+    from pg_torchrl.envs import NonFiniteEnvData
+
     procs = list(getattr(collector, "procs", None) or ())
     try:
         collector.shutdown()
