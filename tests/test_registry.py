@@ -39,7 +39,9 @@ def test_every_algorithm_has_a_config_section_where_it_has_one_and_a_config_file
 
 def test_defaults_come_from_the_signatures():
     sig = inspect.signature(trust_region_step).parameters
-    for key, value in vars(TRPOConfig()).items():
+    trpo_section = load_config(None).trpo  # the schema leaves them missing; loading resolves them
+    assert isinstance(trpo_section, TRPOConfig)
+    for key, value in vars(trpo_section).items():
         if key in sig:
             assert value == sig[key].default, key
     # loss.* left null: the loss class's own defaults (A2C: entropy 0.01, critic 0.5; TRPO: critic 1.0)

@@ -1,6 +1,7 @@
-"""pg-torchrl train | resume | evaluate | plot: policy-gradient training on TorchRL.
+"""pg-torchrl train | resume | evaluate | plot | config: policy-gradient training on TorchRL.
 
     pg-torchrl train configs/ppo_cartpole.yaml seed=3 ppo.target_kl=0.02
+    pg-torchrl config configs/ppo_cartpole.yaml ppo.clip_epsilon=0.1   # the resolved config, every key explained
     pg-torchrl resume runs/<run>/checkpoint.pt [collector.total_frames=400000]
     pg-torchrl evaluate runs/<run>/checkpoint.pt --episodes 10
     pg-torchrl plot runs/<run>/checkpoint.pt
@@ -8,24 +9,65 @@
 Exit codes: 0 done; 1 the run or the evaluation went non-finite; 2 a bad config, file or command line (one
 line on stderr); 130 interrupted (Ctrl-C, SIGTERM).
 """
+# The help, the usage errors and the config's schema errors (unknown key, wrong type, bad YAML, missing file)
+# answer before torch is imported: this module and the schema import none of the library at the top.
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 
-from pg_torchrl.app.checkpoint import CheckpointError
-from pg_torchrl.app.config import ConfigError, load_config
+from pg_torchrl.app.config import ConfigError, load_config, parse_config
 
 CHECKPOINT_HELP = "a run's checkpoint.pt, e.g. runs/<run>/checkpoint.pt"
-# the errors a user can fix (a config, a file, a missing extra): one line, exit code 2, no traceback
-USER_ERRORS = (CheckpointError, ConfigError, FileNotFoundError, FileExistsError, ImportError)
+# the errors a user can fix (a config, a file, a missing extra): one line, exit code 2, no traceback;
+# plus CheckpointError, once pg_torchrl.app.checkpoint (which imports torch) is loaded
+USER_ERRORS = (ConfigError, FileNotFoundError, FileExistsError, ImportError)
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    checkpoint = sys.modules.get("pg_torchrl.app.checkpoint")
+    return USER_ERRORS + ((checkpoint.CheckpointError,) if checkpoint is not None else ())
 
 
 def _train(args: argparse.Namespace) -> int:
+    parse_config(args.config, args.overrides)  # the schema errors, before torch is imported
+    cfg = load_config(args.config, args.overrides)
+    if args.show:
+        print(show_config(cfg))
+        return 0
     from pg_torchrl.app.trainer import Trainer
 
-    return _run(Trainer(load_config(args.config, args.overrides)))
+    return _run(Trainer(cfg))
+
+
+def _config(args: argparse.Namespace) -> int:
+    if args.config is not None and "=" in args.config and not args.config.endswith((".yaml", ".yml")):
+        args.overrides, args.config = [args.config, *args.overrides], None  # overrides of the defaults only
+    print(show_config(load_config(args.config, args.overrides)))
+    return 0
+
+
+def show_config(cfg) -> str:
+    """The resolved config as YAML (it loads back), each key with its type, its default (the schema's, or the
+    constructor parameter that owns it) and its meaning, as comments."""
+    import yaml
+
+    from pg_torchrl.app.schema import describe, field_docs, TrainConfig
+
+    sections = field_docs(TrainConfig)
+    lines, current = [], None
+    for key, kind, default, value, meaning in describe(cfg):
+        section, _, name = key.rpartition(".")
+        if section != current:
+            current = section
+            if section:
+                lines.append(f"{section}:  # {sections.get(section, '')}".rstrip(" #"))
+        text = yaml.safe_dump(value, default_flow_style=True, allow_unicode=True).strip()
+        text = text.removesuffix("\n...").removesuffix("...").strip()
+        indent = "  " if section else ""
+        lines.append(f"{indent}{name}: {text}  # {kind}; default {default}" + (f": {meaning}" if meaning else ""))
+    return "\n".join(lines)
 
 
 def _resume(args: argparse.Namespace) -> int:
@@ -102,7 +144,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from pg_torchrl.app.checkpoint import load_checkpoint
+    from pg_torchrl.app.checkpoint import CheckpointError, load_checkpoint
     from pg_torchrl.app.trainer import History
     from pg_torchrl.app.plotting import plot_history
 
@@ -139,7 +181,14 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParse
     p = commands["train"] = sub.add_parser("train", help="train from a YAML config with key=value overrides")
     p.add_argument("config", help="a YAML file, e.g. configs/ppo_cartpole.yaml")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. seed=3 loss.entropy_coeff=0.01")
+    p.add_argument("--show", action="store_true", help="print the resolved config (as pg-torchrl config) and exit")
     p.set_defaults(func=_train)
+    p = commands["config"] = sub.add_parser(
+        "config", help="print the resolved config: every key with its value, type, default and meaning")
+    p.add_argument("config", nargs="?", default=None,
+                   help="a YAML file, e.g. configs/ppo_cartpole.yaml (none: the schema's defaults)")
+    p.add_argument("overrides", nargs="*", help="key=value, e.g. ppo.clip_epsilon=0.1")
+    p.set_defaults(func=_config)
     p = commands["resume"] = sub.add_parser("resume",
                                             help="continue an interrupted or finished run from its checkpoint")
     p.add_argument("checkpoint", help=CHECKPOINT_HELP)
@@ -166,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         commands[args.command].error(f"unrecognized arguments: {' '.join(unknown)}")
     try:
         return args.func(args)
-    except USER_ERRORS as err:
+    except _user_errors() as err:
         print(f"error: {_one_line(err)}", file=sys.stderr)
         return 2
 

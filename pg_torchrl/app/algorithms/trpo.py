@@ -1,0 +1,51 @@
+"""TRPO: the natural-gradient trust-region step on the surrogate; the critic fit by its own optimizer."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pg_torchrl.app.algorithms._base import Algorithm, Peer, Require, loss_kwargs, make_optimizer, optim_kwargs
+from pg_torchrl.app.schema_fields import ctor, from_update
+
+_STEP = "pg_torchrl.optim:trust_region_step"  # the trust-region step owns these defaults
+
+
+@dataclass
+class TRPOConfig:
+    """TRPO's trust-region step."""
+
+    max_kl: float = ctor(_STEP)  # δ, the trust region on the mean KL
+    cg_iterations: int = ctor(_STEP)  # conjugate-gradient iterations for F⁻¹g
+    cg_residual_tol: float = ctor(_STEP)  # conjugate gradient stops below this residual
+    damping: float = ctor(_STEP)  # λ in (F + λI)
+    backtrack_coeff: float = ctor(_STEP)  # the line search shrinks the step by this factor
+    max_backtracks: int = ctor(_STEP)  # line-search trials before the step is rejected
+    line_search: bool = ctor(_STEP)  # false: the natural policy gradient (NPG) step
+    fisher_subsample: int = from_update()  # Fisher-vector products on every k-th transition
+
+
+def build_loss(cls, actor, critic, cfg):
+    return cls(actor, critic, **loss_kwargs(cfg))
+
+
+def build_update(cls, loss, cfg, remaining):
+    critic_lr = cfg.optim.critic_lr or cfg.optim.lr
+    return cls(loss, make_optimizer(cfg, [(list(loss.critic_network.parameters()), critic_lr)]),
+               **vars(cfg.trpo), **optim_kwargs(cfg))
+
+
+def check(cfg, require: Require) -> None:
+    require(not cfg.model.shared, "model.shared", cfg.model.shared,
+            f"false for {cfg.algorithm} (the trust-region step must move the policy's parameters only)")
+    t = cfg.trpo
+    require(t.max_kl > 0, "trpo.max_kl", t.max_kl, "a value > 0")
+    require(t.damping >= 0, "trpo.damping", t.damping, "a value >= 0")
+    require(0 < t.backtrack_coeff < 1, "trpo.backtrack_coeff", t.backtrack_coeff, "a value in (0, 1)")
+    for key in ("cg_iterations", "max_backtracks", "fisher_subsample"):
+        require(getattr(t, key) >= 1, f"trpo.{key}", getattr(t, key), "an integer >= 1")
+
+
+ALGORITHM = Algorithm(
+    name="trpo", summary="trust-region natural-gradient step on the surrogate",
+    loss_class="pg_torchrl.objectives:TRPOLoss", update_class="pg_torchrl.updates:TRPOUpdate",
+    build_loss=build_loss, build_update=build_update, section=TRPOConfig, check=check,
+    peer=Peer("sb3_contrib:TRPO", "sb3-contrib 2.9", speed_target=1.5))
