@@ -22,8 +22,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+from pg_torchrl.app.algorithms import ALGORITHMS
+
 ROOT = Path(__file__).resolve().parents[1]
-FRAMES = {"ppo": 51_200, "a2c": 40_000, "trpo": 51_200, "reinforce": 80_000, "ppo_kl": 51_200}
+# each algorithm's CartPole budget, from its declaration (pg_torchrl.app.algorithms.<name>)
+FRAMES = {name: a.benchmark_frames for name, a in ALGORITHMS.items()}
 
 _RUN = """
 import json, sys, tempfile, torch

@@ -52,7 +52,7 @@ import numpy as np
 import torch
 
 from pg_torchrl.app._io import atomic_write
-from pg_torchrl.app.algorithms import ALGORITHMS
+from pg_torchrl.app.algorithms import ALGORITHMS, load
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
@@ -145,6 +145,17 @@ CELLS = [
 CELLS_BY_NAME = {c.name: c for c in CELLS}
 _unknown = [c.name for c in CELLS if c.algorithm not in ALGORITHMS]
 assert not _unknown, f"cells of algorithms the registry does not have: {_unknown}"
+_no_peer = [c.name for c in CELLS if c.sb3 and ALGORITHMS[c.algorithm].peer is None]
+assert not _no_peer, f"cells with peer settings for an algorithm that declares no peer: {_no_peer}"
+
+
+def settings_mismatch(cell: Cell) -> dict:
+    """``{key: (ours as the peer's kwargs, the cell's)}`` where a ``same_settings`` cell's peer kwargs differ
+    from what our config maps to (the algorithm's ``Peer.kwargs``); empty when they agree."""
+    from pg_torchrl.app.config import load_config
+
+    ours = ALGORITHMS[cell.algorithm].peer.kwargs(load_config(ROOT / "configs" / cell.config))
+    return {k: (ours[k], v) for k, v in (cell.sb3 or {}).items() if k in ours and ours[k] != v}
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS if "full" in c.frames], seeds=[0, 1, 2]),
@@ -213,17 +224,15 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.vec_env import VecNormalize
 
+    if cell.same_settings and (mismatch := settings_mismatch(cell)):
+        raise ValueError(f"{cell.name}: same_settings, but the peer's kwargs differ from our config's "
+                         f"{{key: (ours, the cell's)}}: {mismatch}")
     kwargs = dict(cell.sb3)
     normalize, n_envs = kwargs.pop("normalize", False), kwargs.pop("n_envs")
     for key, value in list(kwargs.items()):
         if isinstance(value, dict) and "linear" in value:
             kwargs[key] = (lambda start: (lambda remaining: remaining * start))(value["linear"])
-    if cell.algorithm == "trpo":
-        from sb3_contrib import TRPO as Algo
-    else:
-        from stable_baselines3 import A2C, PPO
-
-        Algo = PPO if cell.algorithm == "ppo" else A2C
+    Algo = load(ALGORITHMS[cell.algorithm].peer.cls)  # the algorithm's declared peer
     env = make_vec_env(cell.env_id, n_envs=n_envs, seed=seed)
     eval_env = make_vec_env(cell.env_id, n_envs=1, seed=seed + 10_000)
     if normalize:  # RL Zoo passes the algorithm's γ to VecNormalize's return (exp_manager.py)
@@ -294,7 +303,7 @@ RUNNERS = {"pg_torchrl": run_ours, "sb3": run_sb3, "torchrl_native": run_torchrl
 def implementation(cell: Cell, runner: str) -> str:
     """The name a runner's results carry in the table (and by which ``--resume`` recognizes them)."""
     if runner == "sb3":
-        return "sb3-contrib 2.9" if cell.algorithm == "trpo" else "Stable-Baselines3 2.9"
+        return ALGORITHMS[cell.algorithm].peer.label
     return {"pg_torchrl": "pg_torchrl", "torchrl_native": "TorchRL-native"}[runner]
 
 
@@ -394,8 +403,9 @@ def markdown(results: list[Result], suite: str) -> str:
     return "\n".join(out)
 
 
-# issue 6's speed targets: pg_torchrl's training frames/s over the peer's, CartPole-v1
-SPEED_TARGETS = {"ppo/CartPole-v1": 2.0, "a2c/CartPole-v1": 1.5, "trpo/CartPole-v1": 1.5}
+# issue 6's speed targets: pg_torchrl's training frames/s over the peer's, CartPole-v1 (the algorithms' declarations)
+SPEED_TARGETS = {f"{name}/CartPole-v1": a.peer.speed_target for name, a in ALGORITHMS.items()
+                 if a.peer is not None and a.peer.speed_target is not None}
 
 
 def _ordered(results: list[Result]) -> list[Result]:
