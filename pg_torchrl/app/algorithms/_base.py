@@ -25,11 +25,14 @@ def load(target: str) -> Any:
 class Peer:
     """The benchmarks' peer implementation of an algorithm: ``cls`` (``"module:Class"``, constructed as
     ``cls("MlpPolicy", env, **kwargs)`` with the cell's RL Zoo kwargs), its ``label`` in the tables, and the
-    ``speed_target``: our training frames/s over the peer's that the CartPole cell must reach (None: none set)."""
+    ``speed_target``: our training frames/s over the peer's that the CartPole cell must reach (None: none set),
+    and ``kwargs(cfg)``: our config as the peer's keyword arguments (what a cell whose config does the peer's
+    computation must agree with; ``{"linear": x}`` is a linearly annealed x)."""
 
     cls: str
     label: str
     speed_target: Optional[float] = None
+    kwargs: Optional[Callable[[Any], dict]] = None
 
 
 @dataclass(frozen=True)
@@ -56,20 +59,20 @@ class Algorithm:
 
     def loss(self, actor, critic, cfg):
         """The loss, its constructor's ``ValueError`` raised as a ``ConfigError`` naming the key."""
-        with config_errors(cfg, self.name):
+        with config_errors(cfg, (self.name, "loss")):
             return self.build_loss(load(self.loss_class), actor, critic, cfg)
 
     def update(self, loss, cfg, remaining: Callable[[int], float]):
         """The update rule over ``loss``, its constructor's ``ValueError`` raised as a ``ConfigError``."""
-        with config_errors(cfg, self.name):
+        with config_errors(cfg, (self.name, "optim")):
             return self.build_update(load(self.update_class), loss, cfg, remaining)
 
 
 @contextlib.contextmanager
-def config_errors(cfg, section: str | None):
-    """Turn a library constructor's ``ValueError`` into a ``ConfigError`` naming the config key of the
-    parameter the message names (the algorithm's section first, then ``loss``, ``optim``, ``model``,
-    ``estimator``, ``env``)."""
+def config_errors(cfg, sections: tuple[str, ...]):
+    """Turn a library constructor's ``ValueError`` that names one of its parameters into a ``ConfigError``
+    naming the config key it came from (the first of ``sections`` with a field of that name); any other
+    error passes unchanged."""
     from pg_torchrl.app.schema import ConfigError
 
     try:
@@ -78,14 +81,12 @@ def config_errors(cfg, section: str | None):
         raise
     except ValueError as err:
         msg = str(err)
-        for name in (section, "loss", "optim", "model", "estimator", "env"):
-            part = getattr(cfg, name, None) if name else None
-            if part is None:
-                continue
-            for f in fields(part):
-                if re.search(rf"\b{f.name}\b", msg):
+        for name in sections:
+            part = getattr(cfg, name, None)
+            for f in fields(part) if part is not None else ():
+                if re.search(rf"(^|[\s(']){f.name}\b", msg):
                     raise ConfigError(f"{name}.{f.name}={getattr(part, f.name)!r}: {msg}") from None
-        raise ConfigError(f"{section or 'config'}: {msg}") from None
+        raise
 
 
 def make_optimizer(cfg, groups):
@@ -126,6 +127,16 @@ def remaining_budget(cfg) -> Callable[[int], float]:
     from pg_torchrl.updates import linear_schedule
 
     return linear_schedule(cfg.collector.frames_per_batch, cfg.collector.total_frames)
+
+
+def rollout_kwargs(cfg) -> dict:
+    """The settings every SB3 on-policy algorithm shares, from our config."""
+    c, lr = cfg.collector, cfg.optim.lr
+    section = getattr(cfg, cfg.algorithm, None)
+    return dict(n_envs=cfg.env.num_envs, n_steps=c.frames_per_batch // cfg.env.num_envs, gamma=cfg.estimator.gamma,
+                gae_lambda=cfg.estimator.lmbda if cfg.estimator.name == "gae" else 1.0,
+                learning_rate={"linear": lr} if getattr(section, "anneal_lr", False) else lr,
+                normalize_advantage=cfg.loss.normalize_advantage)
 
 
 def minibatches_of_two(cfg, require: Require) -> None:
