@@ -183,8 +183,8 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParse
     p.add_argument("overrides", nargs="*", help="key=value, e.g. seed=3 loss.entropy_coeff=0.01")
     p.add_argument("--show", action="store_true", help="print the resolved config (as pg-torchrl config) and exit")
     p.set_defaults(func=_train)
-    p = commands["config"] = sub.add_parser(
-        "config", help="print the resolved config: every key with its value, type, default and meaning")
+    about = "print the resolved config: every key with its value, type, default and meaning (YAML that loads back)"
+    p = commands["config"] = sub.add_parser("config", help=about, description=about)
     p.add_argument("config", nargs="?", default=None,
                    help="a YAML file, e.g. configs/ppo_cartpole.yaml (none: the schema's defaults)")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. ppo.clip_epsilon=0.1")
