@@ -72,3 +72,15 @@ def test_cli_help_lists_the_registry(capsys):
     assert "train | resume | evaluate | plot" in out and "``" not in out
     for name, entry in ALGORITHMS.items():
         assert f"{name}" in out and entry.summary in out
+
+
+def test_the_benchmarks_take_the_peers_from_the_declarations():
+    from benchmarks.run import CELLS, SPEED_TARGETS, implementation, settings_mismatch
+
+    declared = {f"{n}/CartPole-v1": a.peer.speed_target for n, a in ALGORITHMS.items() if a.peer and a.peer.speed_target}
+    assert SPEED_TARGETS == declared and declared
+    for cell in CELLS:
+        if cell.sb3:
+            assert implementation(cell, "sb3") == ALGORITHMS[cell.algorithm].peer.label
+        if cell.same_settings:  # our config does the peer's computation: Peer.kwargs must say the same
+            assert settings_mismatch(cell) == {}, cell.name
