@@ -1,16 +1,19 @@
 """The config schema: every key, its type and its meaning — importable without torch.
 
 A field's meaning is the comment beside it (or the comment lines just above it); :func:`describe` reads them
-for ``pg-torchrl config``. A field whose default belongs to a library constructor is declared with
-``ctor`` (the constructor and parameter that own it) or ``from_loss`` / ``from_update`` (the algorithm's
-loss or update rule: the default then differs per algorithm; :mod:`pg_torchrl.app.schema_fields`); its schema default is OmegaConf's
-``MISSING`` until :func:`pg_torchrl.app.config.resolve_defaults` reads the signature, after the keys and types
-have been checked. A config built here has those keys missing: build one with ``load_config`` /
-``apply_overrides``.
+for ``pg-torchrl config``. A field whose default belongs to a library constructor is declared with ``ctor``
+(the constructor and parameter that own it) or ``from_loss`` / ``from_update`` (the algorithm's loss class or
+update rule: the default then differs per algorithm), from :mod:`pg_torchrl.app.schema_fields`; its schema
+default is OmegaConf's ``MISSING`` until :func:`pg_torchrl.app.config.resolve_defaults` reads the signature,
+after the keys and types have been checked. A config built here has those keys missing: build one with
+``load_config`` / ``apply_overrides``.
 
-Adding a field: one line in its section below (or in its algorithm's declaration module under
-``pg_torchrl/app/algorithms/``) with a comment saying what it means; a rule that spans sections goes in
-:func:`pg_torchrl.app.config.validate`.
+Adding a field: one line in its section below with a comment saying what it means (``env.check_finite`` in
+:class:`EnvConfig`, ``logger.print_every`` in :class:`LoggerConfig`); an algorithm's own setting goes in its
+section in its declaration module (``reinforce.max_episode_frames``: a ``ReinforceConfig`` dataclass in
+``pg_torchrl/app/algorithms/reinforce.py``, passed as ``section=``); a default a constructor owns is
+``ctor(...)`` / ``from_update()``, not a copy; a value rule goes in :func:`pg_torchrl.app.validation.validate`
+(or the algorithm's ``check``).
 """
 from __future__ import annotations
 
