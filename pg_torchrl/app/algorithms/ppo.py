@@ -5,7 +5,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from pg_torchrl.app.algorithms._base import (Algorithm, Peer, Require, loss_kwargs, make_optimizer,
-                                             minibatches_of_two, network_groups, optim_kwargs)
+                                             minibatches_of_two, network_groups, optim_kwargs, rollout_kwargs)
 from pg_torchrl.app.schema_fields import from_loss, from_update
 
 
@@ -48,8 +48,18 @@ def check(cfg, require: Require) -> None:
     require(p.target_kl is None or p.target_kl > 0, "ppo.target_kl", p.target_kl, "a value > 0 or null")
 
 
+def peer_kwargs(cfg) -> dict:
+    """SB3's ``PPO``."""
+    p = cfg.ppo
+    return dict(rollout_kwargs(cfg), n_epochs=cfg.optim.epochs,
+                batch_size=cfg.collector.frames_per_batch // cfg.optim.num_minibatches,
+                clip_range={"linear": p.clip_epsilon} if p.anneal_clip else p.clip_epsilon, clip_range_vf=p.clip_value,
+                target_kl=p.target_kl, ent_coef=cfg.loss.entropy_coeff, vf_coef=cfg.loss.critic_coeff,
+                max_grad_norm=cfg.optim.max_grad_norm)
+
+
 ALGORITHM = Algorithm(
     name="ppo", summary="PPO-clip",
     loss_class="pg_torchrl.objectives:PPOClipLoss", update_class="pg_torchrl.updates:PPOUpdate",
     build_loss=build_loss, build_update=build_update, section=PPOConfig, check=check,
-    peer=Peer("stable_baselines3:PPO", "Stable-Baselines3 2.9", speed_target=2.0))
+    peer=Peer("stable_baselines3:PPO", "Stable-Baselines3 2.9", speed_target=2.0, kwargs=peer_kwargs))

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pg_torchrl.app.algorithms._base import Algorithm, Peer, Require, loss_kwargs, make_optimizer, optim_kwargs
+from pg_torchrl.app.algorithms._base import (Algorithm, Peer, Require, loss_kwargs, make_optimizer, optim_kwargs,
+                                             rollout_kwargs)
 from pg_torchrl.app.schema_fields import ctor, from_update
 
 _STEP = "pg_torchrl.optim:trust_region_step"  # the trust-region step owns these defaults
@@ -44,8 +45,18 @@ def check(cfg, require: Require) -> None:
         require(getattr(t, key) >= 1, f"trpo.{key}", getattr(t, key), "an integer >= 1")
 
 
+def peer_kwargs(cfg) -> dict:
+    """sb3-contrib's ``TRPO``: its ``learning_rate`` is the critic's, its ``target_kl`` our δ."""
+    t = cfg.trpo
+    return dict(rollout_kwargs(cfg), learning_rate=cfg.optim.critic_lr or cfg.optim.lr,
+                batch_size=cfg.collector.frames_per_batch // cfg.optim.num_minibatches,
+                n_critic_updates=cfg.optim.epochs, target_kl=t.max_kl, cg_max_steps=t.cg_iterations,
+                cg_damping=t.damping, line_search_shrinking_factor=t.backtrack_coeff,
+                line_search_max_iter=t.max_backtracks, sub_sampling_factor=t.fisher_subsample)
+
+
 ALGORITHM = Algorithm(
     name="trpo", summary="trust-region natural-gradient step on the surrogate",
     loss_class="pg_torchrl.objectives:TRPOLoss", update_class="pg_torchrl.updates:TRPOUpdate",
     build_loss=build_loss, build_update=build_update, section=TRPOConfig, check=check,
-    peer=Peer("sb3_contrib:TRPO", "sb3-contrib 2.9", speed_target=1.5))
+    peer=Peer("sb3_contrib:TRPO", "sb3-contrib 2.9", speed_target=1.5, kwargs=peer_kwargs))
