@@ -141,7 +141,8 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path | None = Non
                              continuous_distribution=cfg.model.continuous_distribution)
     obs_dim = int(trainer.eval_env.observation_spec["observation"].shape[-1])
     example = torch.zeros(4, obs_dim)
-    out = Path(out) if out is not None else Path(checkpoint).with_name("policy" + FORMATS[fmt])
+    run_dir = Path(checkpoint) if Path(checkpoint).is_dir() else Path(checkpoint).parent
+    out = Path(out) if out is not None else run_dir / ("policy" + FORMATS[fmt])
     batch = torch.export.Dim("batch", min=1)
     with torch.no_grad():
         if fmt == "torchscript":

@@ -38,7 +38,8 @@ def record(checkpoint: str | Path, *, episodes: int = 1, out: str | Path | None 
     from pg_torchrl.app.export import exported_policy
     from pg_torchrl.app.trainer import trainer_from_checkpoint
 
-    out = Path(out) if out is not None else Path(checkpoint).with_name("agent.mp4")
+    run_dir = Path(checkpoint) if Path(checkpoint).is_dir() else Path(checkpoint).parent
+    out = Path(out) if out is not None else run_dir / "agent.mp4"
     if out.suffix.lower() not in (".mp4", ".gif"):
         raise RecordError(f"--out {str(out)!r}: the video must be a .mp4 or a .gif")
     trainer, _ = trainer_from_checkpoint(checkpoint, ["eval.episodes=1"])

@@ -131,6 +131,10 @@ def tune(config: str | Path, overrides: list[str] | tuple[str, ...] = (), *, tri
 
     from pg_torchrl.app.config import load_config, to_dict
 
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        raise ImportError("pg-torchrl tune needs optuna: pip install -c constraints.txt -e '.[tune]'") from None
     if trials < 1 or jobs < 1:
         raise ConfigError(f"--trials and --jobs must be >= 1, got {trials} and {jobs}")
     base = load_config(config, overrides)
