@@ -255,7 +255,6 @@ def _exit_reason(code: int) -> str:
 def shutdown(collector) -> None:
     """``collector.shutdown()``, then any worker process still alive is killed and reaped: no process is
     left behind, also when a worker died and the shutdown could not talk to it."""
-    from pg_torchrl.envs import NonFiniteEnvData
 
     procs = list(getattr(collector, "procs", None) or ())
     try:
