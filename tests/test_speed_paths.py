@@ -169,7 +169,9 @@ def test_non_finite_infinity_and_the_check_off():
     with pytest.raises(NonFiniteEnvData, match=r"non-finite observation \(inf\) at env index 0, step 2"):
         env.rollout(5, break_when_any_done=False)
     huge = np.full((2, 3), np.finfo(np.float64).max)  # finite values whose sum overflows: not an error
-    make_env("NaNAtStep-v0", 2)._check(huge, np.ones(2))
+    from pg_torchrl.envs.vector import _check
+
+    _check(make_env("NaNAtStep-v0", 2), huge, np.ones(2))
     NaNAtStep.seeded = 0
     env = make_env("NaNAtStep-v0", 2, seed=0, gym_kwargs={"at": 2, "bad": 0}, check_finite=False)
     obs = env.rollout(5, break_when_any_done=False)["next", "observation"]

@@ -144,100 +144,9 @@ class Trainer:
             self.dir.lock()
         try:
             with faults.reported(self):  # a fault: one line naming it, where, and the checkpoint to resume from
-                return self._train()
+                return _run(self)
         finally:
             self.close()
-
-    def _train(self) -> dict:
-        cfg = self.cfg
-        atomic_write(self.run_dir / "config.yaml", lambda f: f.write(_yaml(to_dict(cfg)).encode()))
-        remaining = cfg.collector.total_frames - self.frames  # < total when resuming
-        if self.frames:
-            logs.cut_csv_logs(self.run_dir, self.frames)
-        if not self.env_restored:
-            self.update.start()  # the collector resets the envs: carried episodes can never finish
-        self.env_restored = False
-        rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
-        collector = make_collector(cfg, self.env, self.actor, frames=self.frames,
-                                   total_frames=max(remaining, cfg.collector.frames_per_batch),
-                                   make_worker_env=self.parts.make_worker_env)
-        GlobalRNGState().load_state_dict(rng)
-        # with workers, reward normalization runs here, on each batch (its statistics stay in the checkpoint)
-        batch_reward_norm = None if self.in_process else self.parts.reward_norm
-        reset_exploration_noise(self.actor)  # gSDE: fresh noise for each rollout, drawn at its first step
-        # The collector steps the very module we train when it runs in this process on this device: then
-        # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
-        # (docs/benchmarks.md, "The fast paths"). Workers hold their own copy: synced after every update.
-        sync_weights = not self.in_process or collector.policy is not self.actor
-        bar = Progress(cfg.collector.total_frames, frames=self.frames, bar=cfg.logger.progress,
-                       print_every=cfg.logger.print_every)
-        last_return = math.nan
-        final = None  # the final evaluation, before the bar closes: the bar shows the one the summary reports
-        update_seconds, start_frames, run_seconds = 0.0, self.frames, 0.0  # run_seconds: this call's share
-        start = tick = time.perf_counter()  # self.seconds counts collection and updates, not evaluations
-        # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
-        with StopOnSignal() as stop:
-            try:
-                # [B, T]; workers: [W·B, T], rows fixed. Watched: an env that raises, a worker that dies
-                for batch in faults.watched(collector, self) if remaining > 0 else ():
-                    if batch.batch_dims == 3:  # RayCollector stacks the workers' [B, T] batches
-                        batch = batch.reshape(-1, batch.shape[-1])
-                    if batch_reward_norm is not None:
-                        batch_reward_norm.apply_to_batch(batch)
-                    n = batch.numel()
-                    done = batch.get(("next", "done")).squeeze(-1)
-                    batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
-                    last_return = batch_return if done.any() else last_return
-                    t_update = time.perf_counter()
-                    logs_ = self.update(batch)
-                    reset_exploration_noise(self.actor)
-                    if sync_weights:
-                        collector.update_policy_weights_()
-                    self.iteration, self.frames = self.iteration + 1, self.frames + n
-                    now = time.perf_counter()
-                    update_seconds += now - t_update
-                    run_seconds += now - tick
-                    self.seconds += now - tick
-                    fps = (self.frames - start_frames) / run_seconds
-                    self.history.record_batch(self.frames, batch_return)  # NaN: no episode finished in it
-                    logs_.update({"train/episode_return": batch_return, "train/fps": fps})
-                    if self.iteration % cfg.logger.log_interval == 0:
-                        logs.log_scalars(self.logger, {k: v for k, v in logs_.items() if math.isfinite(v)},
-                                         self.frames)
-                    if cfg.eval.interval and self.iteration % cfg.eval.interval == 0:
-                        self.evaluate()
-                    if cfg.logger.checkpoint_interval and self.iteration % cfg.logger.checkpoint_interval == 0:
-                        self.checkpoint()
-                    bar.update(self.frames, _postfix(self.history, last_return, fps), iteration=self.iteration)
-                    if stop.requested:
-                        ckpt = self.checkpoint()
-                        self.plot()  # the learning curve of what the run has
-                        raise TrainingInterrupted(stop.signal_name, self.frames, ckpt)
-                    tick = time.perf_counter()
-                final = self._final_evaluation()
-                fps = (self.frames - start_frames) / run_seconds if run_seconds else math.nan
-                bar.update(self.frames, _postfix(self.history, last_return, fps), iteration=self.iteration)
-            finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
-                # halfway through an iteration; the last checkpoint stays (self.last_checkpoint says which)
-                bar.close()
-                faults.shutdown(collector)  # no worker left behind, also when one died
-        train_seconds = time.perf_counter() - start
-        eval_mean, eval_std = final
-        ckpt = self.checkpoint()
-        png = self.plot()
-        return {
-            "eval_return": eval_mean,
-            "eval_return_std": eval_std,
-            "frames": self.frames,
-            "train_seconds": train_seconds,
-            "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
-            "trained_frames": self.frames - start_frames,  # by this call (0: the budget was reached already)
-            # training frames/s: collection and updates, evaluations and checkpoints excluded (NaN: none trained)
-            "fps": (self.frames - start_frames) / run_seconds if run_seconds else math.nan,
-            "run_dir": str(self.run_dir),
-            "checkpoint": str(ckpt),
-            "learning_curve": str(png),
-        }
 
     def _final_evaluation(self) -> tuple[float, float]:
         """The last evaluation if it is of the current weights, else a new one."""
@@ -252,6 +161,101 @@ class Trainer:
         plot_history(self.history, title=f"{self.cfg.algorithm} / {self.cfg.estimator.name} on {self.cfg.env.id}",
                      path=path)
         return path
+
+
+
+def _run(t: Trainer) -> dict:
+    """The loop: collect → estimate → update → log / evaluate / checkpoint, to ``collector.total_frames``;
+    returns the run's summary."""
+    cfg = t.cfg
+    atomic_write(t.run_dir / "config.yaml", lambda f: f.write(_yaml(to_dict(cfg)).encode()))
+    remaining = cfg.collector.total_frames - t.frames  # < total when resuming
+    if t.frames:
+        logs.cut_csv_logs(t.run_dir, t.frames)
+    if not t.env_restored:
+        t.update.start()  # the collector resets the envs: carried episodes can never finish
+    t.env_restored = False
+    rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
+    collector = make_collector(cfg, t.env, t.actor, frames=t.frames,
+                               total_frames=max(remaining, cfg.collector.frames_per_batch),
+                               make_worker_env=t.parts.make_worker_env)
+    GlobalRNGState().load_state_dict(rng)
+    # with workers, reward normalization runs here, on each batch (its statistics stay in the checkpoint)
+    batch_reward_norm = None if t.in_process else t.parts.reward_norm
+    reset_exploration_noise(t.actor)  # gSDE: fresh noise for each rollout, drawn at its first step
+    # The collector steps the very module we train when it runs in this process on this device: then
+    # there is nothing to sync, and update_policy_weights_() would copy every weight onto itself
+    # (docs/benchmarks.md, "The fast paths"). Workers hold their own copy: synced after every update.
+    sync_weights = not t.in_process or collector.policy is not t.actor
+    bar = Progress(cfg.collector.total_frames, frames=t.frames, bar=cfg.logger.progress,
+                   print_every=cfg.logger.print_every)
+    last_return = math.nan
+    final = None  # the final evaluation, before the bar closes: the bar shows the one the summary reports
+    update_seconds, start_frames, run_seconds = 0.0, t.frames, 0.0  # run_seconds: this call's share
+    start = tick = time.perf_counter()  # t.seconds counts collection and updates, not evaluations
+    # a first Ctrl-C / SIGTERM: finish this iteration, save, stop; a second: stop at once
+    with StopOnSignal() as stop:
+        try:
+            # [B, T]; workers: [W·B, T], rows fixed. Watched: an env that raises, a worker that dies
+            for batch in faults.watched(collector, t) if remaining > 0 else ():
+                if batch.batch_dims == 3:  # RayCollector stacks the workers' [B, T] batches
+                    batch = batch.reshape(-1, batch.shape[-1])
+                if batch_reward_norm is not None:
+                    batch_reward_norm.apply_to_batch(batch)
+                n = batch.numel()
+                done = batch.get(("next", "done")).squeeze(-1)
+                batch_return = float(batch.get(("next", "episode_reward"))[done].mean()) if done.any() else math.nan
+                last_return = batch_return if done.any() else last_return
+                t_update = time.perf_counter()
+                logs_ = t.update(batch)
+                reset_exploration_noise(t.actor)
+                if sync_weights:
+                    collector.update_policy_weights_()
+                t.iteration, t.frames = t.iteration + 1, t.frames + n
+                now = time.perf_counter()
+                update_seconds += now - t_update
+                run_seconds += now - tick
+                t.seconds += now - tick
+                fps = (t.frames - start_frames) / run_seconds
+                t.history.record_batch(t.frames, batch_return)  # NaN: no episode finished in it
+                logs_.update({"train/episode_return": batch_return, "train/fps": fps})
+                if t.iteration % cfg.logger.log_interval == 0:
+                    logs.log_scalars(t.logger, {k: v for k, v in logs_.items() if math.isfinite(v)},
+                                     t.frames)
+                if cfg.eval.interval and t.iteration % cfg.eval.interval == 0:
+                    t.evaluate()
+                if cfg.logger.checkpoint_interval and t.iteration % cfg.logger.checkpoint_interval == 0:
+                    t.checkpoint()
+                bar.update(t.frames, _postfix(t.history, last_return, fps), iteration=t.iteration)
+                if stop.requested:
+                    ckpt = t.checkpoint()
+                    t.plot()  # the learning curve of what the run has
+                    raise TrainingInterrupted(stop.signal_name, t.frames, ckpt)
+                tick = time.perf_counter()
+            final = t._final_evaluation()
+            fps = (t.frames - start_frames) / run_seconds if run_seconds else math.nan
+            bar.update(t.frames, _postfix(t.history, last_return, fps), iteration=t.iteration)
+        finally:  # a KeyboardInterrupt (a second signal) saves nothing: the envs or the parameters may be
+            # halfway through an iteration; the last checkpoint stays (t.last_checkpoint says which)
+            bar.close()
+            faults.shutdown(collector)  # no worker left behind, also when one died
+    train_seconds = time.perf_counter() - start
+    eval_mean, eval_std = final
+    ckpt = t.checkpoint()
+    png = t.plot()
+    return {
+        "eval_return": eval_mean,
+        "eval_return_std": eval_std,
+        "frames": t.frames,
+        "train_seconds": train_seconds,
+        "update_seconds": update_seconds,  # estimator + loss + optimizer; the rest is collection/logging
+        "trained_frames": t.frames - start_frames,  # by this call (0: the budget was reached already)
+        # training frames/s: collection and updates, evaluations and checkpoints excluded (NaN: none trained)
+        "fps": (t.frames - start_frames) / run_seconds if run_seconds else math.nan,
+        "run_dir": str(t.run_dir),
+        "checkpoint": str(ckpt),
+        "learning_curve": str(png),
+    }
 
 
 def _postfix(history: History, last_return: float, fps: float) -> dict[str, str]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, set_np_random
 
-__all__ = ["safe_unpickle", "env_modules", "physics_state", "set_physics_state"]
+__all__ = ["safe_unpickle", "env_modules", "physics_state", "set_physics_state", "save_envs", "load_envs"]
 
 
 # our own classes that a saved env state may hold (the second name: checkpoints written before pg_torchrl.envs
@@ -89,3 +89,29 @@ def set_physics_state(envs: list, data: bytes) -> None:
             mujoco.mj_setState(u.model, u.data, vec, mujoco.mjtState.mjSTATE_INTEGRATION)
             mujoco.mj_forward(u.model, u.data)
             set_np_random(u, rng)
+
+
+def save_envs(vec_env) -> dict:
+    """A gymnasium vector env's sub-envs pickled (a ``SyncVectorEnv``'s list: it holds a local function; a
+    numpy-vectorized env whole), and MuJoCo's simulations beside them (:func:`physics_state`)."""
+    envs = getattr(vec_env, "envs", None)
+    return {"envs": pickle.dumps(vec_env if envs is None else envs),
+            "physics": None if envs is None else physics_state(envs)}
+
+
+def load_envs(vec_env, state: dict):
+    """:func:`save_envs`'s envs back, through the allow-list (gymnasium, numpy, and the modules ``vec_env``'s
+    own classes come from: a user's env module, which building it already imported); returns the vector env
+    to step (``vec_env`` with its sub-envs replaced, or the unpickled numpy-vectorized env)."""
+    current = getattr(vec_env, "envs", [vec_env])
+    envs = safe_unpickle(state["envs"], trusted=env_modules(current))
+    if hasattr(vec_env, "envs"):
+        if not isinstance(envs, list) or len(envs) != len(vec_env.envs):
+            raise ValueError(f"the saved envs do not match this env ({len(vec_env.envs)} sub-envs)")
+        vec_env.envs = envs
+        if state.get("physics") is not None:
+            set_physics_state(envs, state["physics"])
+        return vec_env
+    if type(envs) is not type(vec_env) or envs.num_envs != vec_env.num_envs:
+        raise ValueError(f"the saved envs ({type(envs).__name__}) do not match this env")
+    return envs

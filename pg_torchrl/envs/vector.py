@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import pickle
 from collections.abc import Sequence
 
 import gymnasium as gym
@@ -31,7 +30,7 @@ from torchrl.envs import EnvBase, Transform
 from pg_torchrl._checks import check_bool, check_int
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
 from pg_torchrl.envs.fused import StepArrays, changes_observation, check_finite, numpy_step
-from pg_torchrl.envs.state import env_modules, physics_state, safe_unpickle, set_physics_state
+from pg_torchrl.envs.state import load_envs, save_envs
 
 __all__ = ["VectorGymEnv", "make_vector_env", "check_env_id", "CLIP_ACTIONS"]
 
@@ -122,67 +121,32 @@ class VectorGymEnv(EnvBase):
         check_bool("check_finite", check_finite)
         mode = vec_env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.DISABLED:
-            raise ValueError(
-                f"VectorGymEnv needs a vector env with autoreset_mode=DISABLED, got {mode}; "
-                "build it with make_vector_env()"
-            )
+            raise ValueError(f"VectorGymEnv needs a vector env with autoreset_mode=DISABLED, got {mode}; "
+                             "build it with make_vector_env()")
         n = vec_env.num_envs
         super().__init__(device=device, batch_size=torch.Size([n]))
         self.vec_env = vec_env
         self.transforms = list(transforms)
         self._pipeline = [numpy_step(t) for t in self.transforms]  # raises naming one without a numpy twin
-        obs_spec = _space_to_spec(vec_env.single_observation_space, (n,), name="observation")
-        if any(changes_observation(t) for t in self.transforms):  # normalized values leave the box
-            obs_spec = Unbounded(shape=obs_spec.shape, dtype=obs_spec.dtype)
+        self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = _specs(
+            vec_env, normalized=any(changes_observation(t) for t in self.transforms))
         self.check_finite = bool(check_finite)
         self.env_id = env_id if env_id is not None else getattr(getattr(vec_env, "spec", None), "id", None)
         self._steps = 0  # steps taken since construction (what a non-finite error names)
-        self.observation_spec = Composite(
-            observation=obs_spec,
-            episode_reward=Unbounded(shape=(n, 1), dtype=torch.float32),
-            step_count=Unbounded(shape=(n, 1), dtype=torch.int64),
-            shape=(n,),
-        )
-        self.action_spec = _space_to_spec(vec_env.single_action_space, (n,), name="action")
-        self.reward_spec = Unbounded(shape=(n, 1), dtype=torch.float32)
-        flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
-        self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(n,))
         self._seed: int | None = None
         self._return = np.zeros(n, dtype=np.float64)
         self._length = np.zeros(n, dtype=np.int64)
         self._last_obs: np.ndarray | None = None  # what the envs show now (after any reset): resume needs it
         self._restore: dict | None = None  # a saved run state the next full reset returns (see set_run_state)
-        self._discrete = isinstance(vec_env.single_action_space, gym.spaces.Discrete)
-        space = vec_env.single_action_space
-        # continuous actions clipped to the box before the env sees them (an unsquashed Normal sample may
-        # leave it); the batch keeps the sampled action, whose log-probability the losses use
-        self._bounds = None if self._discrete or not clip_actions else (space.low, space.high)
-
-    def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
-        te = np.array(terminated, dtype=bool).reshape(-1, 1)  # copies: the tensors share their memory
-        tr = np.array(truncated, dtype=bool).reshape(-1, 1)
-        return {"done": torch.from_numpy(te | tr), "terminated": torch.from_numpy(te),
-                "truncated": torch.from_numpy(tr)}
+        space, self._discrete = vec_env.single_action_space, isinstance(vec_env.single_action_space, gym.spaces.Discrete)
+        self._bounds = None if self._discrete or not clip_actions else (space.low, space.high)  # see _env_action
 
     def _obs(self, obs: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(obs, dtype=torch.float32, device=self.device)
 
     def _episode_stats(self) -> dict[str, torch.Tensor]:
-        return {
-            "episode_reward": torch.from_numpy(self._return.astype(np.float32).reshape(-1, 1)),
-            "step_count": torch.from_numpy(self._length.reshape(-1, 1).copy()),
-        }
-
-    def _check(self, obs: np.ndarray, reward: np.ndarray | None) -> None:
-        # one float64 sum over both: NaN or ±inf anywhere makes it non-finite (a finite sum that overflows
-        # only costs the exact check, which raises on a non-finite entry alone)
-        if not self.check_finite:
-            return
-        total = np.add.reduce(obs, axis=None, dtype=np.float64) + (0.0 if reward is None else np.add.reduce(reward))
-        if not math.isfinite(total):
-            # the error: after a step, each env's episode step is one more than its length so far
-            check_finite(obs, reward, step=self._steps, env_id=self.env_id,
-                         episode_step=self._length + (reward is not None))
+        return {"episode_reward": torch.from_numpy(self._return.astype(np.float32).reshape(-1, 1)),
+                "step_count": torch.from_numpy(self._length.reshape(-1, 1).copy())}
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
@@ -198,27 +162,19 @@ class VectorGymEnv(EnvBase):
             obs, _ = self.vec_env.reset(options={"reset_mask": mask})
             self._return[mask] = 0.0
             self._length[mask] = 0
-        self._check(obs, None)
+        _check(self, obs, None)
         self._last_obs = obs
         out = np.asarray(obs, dtype=np.float32)
         for twin in self._pipeline:  # the transforms' reset: normalized, not counted
             out = twin.reset(out)
         zeros = np.zeros(self.batch_size[0], dtype=bool)
-        return TensorDict(
-            {"observation": self._obs(out), **self._flags(zeros, zeros), **self._episode_stats()},
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        return TensorDict({"observation": self._obs(out), **_flags(zeros, zeros), **self._episode_stats()},
+                          batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy()
-        if self._bounds is not None:
-            action = np.clip(action, *self._bounds).astype(self.vec_env.single_action_space.dtype, copy=False)
-        elif not self._discrete:
-            action = action.astype(self.vec_env.single_action_space.dtype, copy=False)
-        obs, reward, terminated, truncated, _ = self.vec_env.step(action)
+        obs, reward, terminated, truncated, _ = self.vec_env.step(_env_action(self, tensordict.get("action")))
         self._steps += 1
-        self._check(obs, reward)  # before anything (statistics, policy) sees them
+        _check(self, obs, reward)  # before anything (statistics, policy) sees them
         prev, self._last_obs = self._last_obs, obs
         self._return += reward
         self._length += 1
@@ -229,16 +185,9 @@ class VectorGymEnv(EnvBase):
             for twin in self._pipeline:
                 twin.step(s)
             out, r = s.obs, s.reward
-        return TensorDict(
-            {
-                "observation": self._obs(out),
-                "reward": torch.from_numpy(r.reshape(-1, 1)),
-                **self._flags(terminated, truncated),
-                **self._episode_stats(),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        return TensorDict({"observation": self._obs(out), "reward": torch.from_numpy(r.reshape(-1, 1)),
+                           **_flags(terminated, truncated), **self._episode_stats()},
+                          batch_size=self.batch_size, device=self.device)
 
     def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """``EnvBase.step_and_maybe_reset`` without its generic machinery: step, write ``"next"``, build the
@@ -249,35 +198,18 @@ class VectorGymEnv(EnvBase):
         if generic_step_needed(self) or self.run_type_checks or \
                 tensordict.device != self.device or "next" in tensordict.keys() or "_step" in tensordict.keys():
             return super().step_and_maybe_reset(tensordict)
-        next_td = self._step(tensordict)
-        tensordict.set("next", next_td)
-        root = tensordict.exclude("next")
-        root.update(next_td.exclude("reward"))
-        done = next_td.get("done")
-        if done.any():
-            fresh = self._reset(TensorDict({"_reset": done}, batch_size=self.batch_size, device=self.device))
-            if done.all():  # as EnvBase: a full reset updates the root, other keys kept
-                root.update(fresh)
-            else:  # as EnvBase's partial reset: reset rows take the reset values, other root keys 0 there
-                rows = done.reshape(-1)  # (every key of `fresh` is in `root`: both hold the next step's keys)
-                for key in root.keys(True, True):
-                    old, new = root.get(key), fresh.get(key, None)
-                    new = torch.zeros((), dtype=old.dtype) if new is None else new
-                    root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
-        return tensordict, root
+        return _fast_step_and_maybe_reset(self, tensordict)
 
     def run_state(self) -> dict:
         """What the envs' future depends on, between two steps: the gymnasium envs pickled (their physical
         state, step counters and generators: gymnasium's classic-control envs pickle; MuJoCo envs do not, so their
-        simulations and generators are saved beside them: :func:`physics_state`), the running episode
+        simulations and generators are saved beside them: :func:`~pg_torchrl.envs.state.save_envs`), the running episode
         returns and lengths, and the current observation. Tensors, ints and ``bytes`` only (a
         ``torch.load(weights_only=True)`` checkpoint can hold it)."""
         if self._last_obs is None:
             raise RuntimeError("run_state() before the first reset: there is no state to save yet")
-        envs = getattr(self.vec_env, "envs", None)  # SyncVectorEnv: its sub-envs (it holds a local function)
         return {
-            "envs": pickle.dumps(self.vec_env if envs is None else envs),
-            "physics": None if envs is None else physics_state(envs),  # MuJoCo: the simulations themselves
+            **save_envs(self.vec_env),  # the gymnasium envs pickled, MuJoCo's simulations beside them
             "return": torch.from_numpy(self._return.copy()),
             "length": torch.from_numpy(self._length.copy()),
             "observation": torch.from_numpy(np.array(self._last_obs, copy=True)),
@@ -292,18 +224,7 @@ class VectorGymEnv(EnvBase):
         self._restore = state
 
     def _load_run_state(self, state: dict) -> np.ndarray:
-        current = getattr(self.vec_env, "envs", [self.vec_env])
-        envs = safe_unpickle(state["envs"], trusted=env_modules(current))  # + the user's env module
-        if hasattr(self.vec_env, "envs"):
-            if not isinstance(envs, list) or len(envs) != len(self.vec_env.envs):
-                raise ValueError(f"the saved envs do not match this env ({len(self.vec_env.envs)} sub-envs)")
-            self.vec_env.envs = envs
-            if state.get("physics") is not None:
-                set_physics_state(envs, state["physics"])
-        else:
-            if type(envs) is not type(self.vec_env) or envs.num_envs != self.vec_env.num_envs:
-                raise ValueError(f"the saved envs ({type(envs).__name__}) do not match this env")
-            self.vec_env = envs
+        self.vec_env = load_envs(self.vec_env, state)
         self._return[:] = state["return"].numpy()
         self._length[:] = state["length"].numpy()
         self._seed, self._restore = state["seed"], None
@@ -314,3 +235,69 @@ class VectorGymEnv(EnvBase):
         self._seed = seed
         if seed is not None:
             self.vec_env.action_space.seed(seed)
+
+
+def _specs(vec_env: gym.vector.VectorEnv, *, normalized: bool):
+    """The observation, action, reward and done specs of a :class:`VectorGymEnv` over ``vec_env`` (normalized
+    observations leave the box: unbounded)."""
+    n = vec_env.num_envs
+    obs = _space_to_spec(vec_env.single_observation_space, (n,), name="observation")
+    if normalized:
+        obs = Unbounded(shape=obs.shape, dtype=obs.dtype)
+    observation = Composite(observation=obs, episode_reward=Unbounded(shape=(n, 1), dtype=torch.float32),
+                            step_count=Unbounded(shape=(n, 1), dtype=torch.int64), shape=(n,))
+    flag = Categorical(2, shape=(n, 1), dtype=torch.bool)
+    done = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=(n,))
+    return (observation, _space_to_spec(vec_env.single_action_space, (n,), name="action"),
+            Unbounded(shape=(n, 1), dtype=torch.float32), done)
+
+
+def _fast_step_and_maybe_reset(env: VectorGymEnv, tensordict: TensorDictBase):
+    """:meth:`VectorGymEnv.step_and_maybe_reset`'s fast path: step, write ``"next"``, build the next root and
+    reset the done sub-envs in place, with the outputs of ``EnvBase.step_and_maybe_reset``."""
+    next_td = env._step(tensordict)
+    tensordict.set("next", next_td)
+    root = tensordict.exclude("next")
+    root.update(next_td.exclude("reward"))
+    done = next_td.get("done")
+    if done.any():
+        fresh = env._reset(TensorDict({"_reset": done}, batch_size=env.batch_size, device=env.device))
+        if done.all():  # as EnvBase: a full reset updates the root, other keys kept
+            root.update(fresh)
+        else:  # as EnvBase's partial reset: reset rows take the reset values, other root keys 0 there
+            rows = done.reshape(-1)  # (every key of `fresh` is in `root`: both hold the next step's keys)
+            for key in root.keys(True, True):
+                old, new = root.get(key), fresh.get(key, None)
+                new = torch.zeros((), dtype=old.dtype) if new is None else new
+                root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
+    return tensordict, root
+
+
+def _flags(terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
+    te = np.array(terminated, dtype=bool).reshape(-1, 1)  # copies: the tensors share their memory
+    tr = np.array(truncated, dtype=bool).reshape(-1, 1)
+    return {"done": torch.from_numpy(te | tr), "terminated": torch.from_numpy(te), "truncated": torch.from_numpy(tr)}
+
+
+def _env_action(env: VectorGymEnv, action: torch.Tensor) -> np.ndarray:
+    """The action the gymnasium envs get: continuous ones in the env's dtype, clipped to the box when
+    ``clip_actions`` (an unsquashed Normal sample may leave it; the batch keeps the sampled action, whose
+    log-probability the losses use)."""
+    action = action.detach().cpu().numpy()
+    dtype = env.vec_env.single_action_space.dtype
+    if env._bounds is not None:
+        return np.clip(action, *env._bounds).astype(dtype, copy=False)
+    return action if env._discrete else action.astype(dtype, copy=False)
+
+
+def _check(env: VectorGymEnv, obs: np.ndarray, reward: np.ndarray | None) -> None:
+    """Raise :class:`~pg_torchrl.envs.fused.NonFiniteEnvData` on a NaN or ±inf observation or reward."""
+    # one float64 sum over both: NaN or ±inf anywhere makes it non-finite (a finite sum that overflows
+    # only costs the exact check, which raises on a non-finite entry alone)
+    if not env.check_finite:
+        return
+    total = np.add.reduce(obs, axis=None, dtype=np.float64) + (0.0 if reward is None else np.add.reduce(reward))
+    if not math.isfinite(total):
+        # the error: after a step, each env's episode step is one more than its length so far
+        check_finite(obs, reward, step=env._steps, env_id=env.env_id,
+                     episode_step=env._length + (reward is not None))

@@ -9,31 +9,20 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
-import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torch import Tensor, distributions as d
-from torchrl.modules.distributions.utils import has_analytic_entropy
+from torch import Tensor
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 from torchrl.objectives.value import GAE, TD0Estimator, TD1Estimator, TDLambdaEstimator, ValueEstimatorBase
 
 from pg_torchrl._checks import check_bool, check_choice, check_number
-from pg_torchrl.objectives.functional import CRITIC_LOSSES, critic_loss, explained_variance, k3_kl, standardize
+from pg_torchrl.objectives import terms
+from pg_torchrl.objectives.functional import CRITIC_LOSSES
+from pg_torchrl.objectives.terms import entropy_of  # noqa: F401  (re-exported)
 from pg_torchrl.value import RewardToGoEstimator
 from pg_torchrl.value.functional import check_gamma
-
-
-def entropy_of(dist: d.Distribution, batch_shape: torch.Size, samples: int = 1) -> Tensor:
-    """``H[π(·|s)]`` in closed form where the distribution has one, else ``−mean log π(a'|s)`` over
-    ``samples`` reparameterized draws ``a' ~ π`` (e.g. TanhNormal). Returned with shape ``[*batch, 1]``."""
-    if has_analytic_entropy(dist):
-        h = dist.entropy()
-    else:
-        a = dist.rsample((samples,)) if dist.has_rsample else dist.sample((samples,))
-        h = -dist.log_prob(a).mean(0)
-    return h.reshape(*batch_shape, -1).sum(-1, keepdim=True)
 
 
 def _check_hyperparams(hyperparams: dict) -> None:
@@ -204,147 +193,9 @@ class PolicyGradientLoss(LossModule):
             keys += [*self.critic_network.in_keys, self.tensor_keys.value_target]
         return list(dict.fromkeys(keys))
 
-    def _name(self, key: NestedKey) -> str:
-        return f"{type(self).__name__}: {key!r}"
-
-    def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> Tensor:
-        value = td.get(key, None)
-        if value is None:
-            raise KeyError(f"{self._name(key)} ({what}) is missing from the input")
-        return value
-
-    def _batch_and_advantage(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, Tensor]:
-        """The batch (a shallow copy when the estimator must write into it: the input is never modified)
-        and its constant advantage ``[*B, 1]``, standardized over the batch if ``normalize_advantage``."""
-        if tensordict.batch_dims < 1 or tensordict.batch_size.numel() == 0:
-            raise ValueError(
-                f"{type(self).__name__}: the input must be a non-empty batch of transitions, got "
-                f"batch_size={list(tensordict.batch_size)}"
-            )
-        advantage = tensordict.get(self.tensor_keys.advantage, None)
-        if advantage is None:  # TorchRL's convention: a batch's own advantage is used as it is
-            tensordict = tensordict.copy()  # the estimator writes into it
-            estimator = self.value_estimator  # the default one is built on first use
-            try:
-                estimator(tensordict)
-            except KeyError as err:
-                raise KeyError(
-                    f"{self._name(self.tensor_keys.advantage)} is missing and the value estimator "
-                    f"({type(estimator).__name__}) cannot write it: {err.args[0] if err.args else err}. Put the "
-                    "advantage in the batch, or set another estimator with loss.make_value_estimator(...)"
-                ) from None
-            advantage = tensordict.get(self.tensor_keys.advantage)
-        needed = [*tensordict.batch_size, 1]
-        if list(advantage.shape) != needed:
-            raise ValueError(f"{self._name(self.tensor_keys.advantage)} has shape {list(advantage.shape)}, "
-                             f"needs {needed}")
-        advantage = advantage.detach()
-        return tensordict, standardize(advantage) if self.normalize_advantage else advantage
-
-    def _dist(self, tensordict: TensorDictBase) -> d.Distribution:
-        return self.actor_network.get_dist(tensordict.select(*self.actor_network.in_keys, strict=False))
-
-    def _log_prob(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
-        """``log π_θ(a|s)`` of the stored action, ``[*B, 1]`` (summed over action dims if the distribution
-        is not already independent over them). The action must have the distribution's shape
-        ``batch_shape + event_shape`` — ``[*B]`` for a Categorical, ``[*B, k]`` for k continuous dims."""
-        key = self.tensor_keys.action
-        action = self._get(tensordict, key, "the action taken")
-        if action.requires_grad:
-            raise RuntimeError(f"{self._name(key)} requires grad; detach it")
-        needed = dist.batch_shape + dist.event_shape
-        if action.shape != needed:
-            raise ValueError(
-                f"{self._name(key)} has shape {list(action.shape)}, but the actor's {type(dist).__name__} over "
-                f"a batch of {list(tensordict.batch_size)} needs {list(needed)}"
-            )
-        return dist.log_prob(action).reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
-
-    def _old_log_prob(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
-        """``log π_old(a|s)`` as the collector stored it (a constant), ``[*B, 1]``. Accepted shapes: that of
-        ``dist.log_prob(action)``, ``[*B]`` or ``[*B, 1]``."""
-        key = self.tensor_keys.sample_log_prob
-        old = self._get(tensordict, key, "the behaviour policy's log-probabilities; the actor writes them "
-                                         "with return_log_prob=True")
-        if old.requires_grad:
-            raise RuntimeError(f"{self._name(key)} requires grad; detach it")
-        batch = list(tensordict.batch_size)
-        allowed = [list(dist.batch_shape), batch, [*batch, 1]]
-        if list(old.shape) not in allowed:
-            raise ValueError(f"{self._name(key)} has shape {list(old.shape)}, needs one of "
-                             f"{[list(s) for s in dict.fromkeys(map(tuple, allowed))]}")
-        return old.reshape(*batch, -1).sum(-1, keepdim=True)
-
-    def _kl(self, tensordict: TensorDictBase, dist: d.Distribution) -> Tensor:
-        """Per-state ``KL(π_old(·|sₜ) ‖ πθ(·|sₜ))``, ``[*B, 1]``, differentiable in θ: analytic, with π_old
-        rebuilt from the distribution parameters the collector stored (e.g. ``"logits"``, ``"loc"`` /
-        ``"scale"``); where they are missing or no closed form exists, the k3 estimate of the stored sample
-        ``(rₜ − 1) − log rₜ`` (unbiased for aₜ ~ π_old, ≥ 0)."""
-        keys = self.actor_network.dist_params_keys
-        if all(tensordict.get(k, None) is not None for k in keys):
-            with torch.no_grad():
-                old = self.actor_network.build_dist_from_params(tensordict.select(*keys).detach())
-            try:
-                kl = d.kl_divergence(old, dist)
-            except NotImplementedError:
-                pass
-            else:
-                return kl.reshape(*tensordict.batch_size, -1).sum(-1, keepdim=True)
-        return k3_kl(self._log_prob(tensordict, dist) - self._old_log_prob(tensordict, dist))
-
     def critic_loss(self, tensordict: TensorDictBase) -> Tensor:
         """``critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` alone (for update rules that train the critic apart)."""
-        return self._critic_terms(tensordict, diagnostics=False)["loss_critic"]
-
-    def _critic_value(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
-        """``(V_φ(sₜ), Rₜ)``, both ``[*B, 1]``; ``R`` detached."""
-        key = self.tensor_keys.value_target
-        target = self._get(tensordict, key, "the critic's target; the value estimator writes it").detach()
-        needed = [*tensordict.batch_size, 1]
-        if list(target.shape) != needed:
-            raise ValueError(f"{self._name(key)} has shape {list(target.shape)}, needs {needed}")
-        value = self.critic_network(
-            tensordict.select(*self.critic_network.in_keys, strict=False)
-        ).get(self.tensor_keys.value)
-        if list(value.shape) != needed:
-            raise ValueError(f"the critic's {self.tensor_keys.value!r} has shape {list(value.shape)}, needs {needed}")
-        return value, target
-
-    def _critic_terms(self, tensordict: TensorDictBase, *, clip: float | None = None,
-                      diagnostics: bool = True) -> dict[str, Tensor]:
-        """``loss_critic = critic_coeff · mean ℓ(V_φ(sₜ), Rₜ)`` (with ``clip``, the clipped form against the
-        ``"state_value"`` the estimator stored); ``R`` is detached, so its gradient reaches only the critic.
-        Adds ``explained_variance`` when ``diagnostics``. Empty without a critic."""
-        if self.critic_network is None:
-            return {}
-        value, target = self._critic_value(tensordict)
-        old = None
-        if clip is not None:
-            old = self._get(tensordict, self.tensor_keys.value,
-                            "V_old for the clipped value loss: the estimator stores it when it runs with a "
-                            "value_network (ours and TorchRL's GAE do)")
-            if old.shape != value.shape:
-                raise ValueError(f"{self._name(self.tensor_keys.value)} has shape {list(old.shape)}, "
-                                 f"needs {list(value.shape)}")
-        out = {"loss_critic": self.critic_coeff * critic_loss(value, target, self.loss_critic_type,
-                                                              old_value=old, clip=clip)}
-        if diagnostics:
-            out["explained_variance"] = explained_variance(value.detach(), target)
-            if clip is not None:
-                out["value_clip_fraction"] = ((value.detach() - old).abs() > clip).float().mean()
-        return out
-
-    def _entropy_terms(self, dist: d.Distribution, tensordict: TensorDictBase, *,
-                       diagnostics: bool = True) -> dict[str, Tensor]:
-        """``loss_entropy = −entropy_coeff · mean H[π_θ(·|sₜ)]`` when ``entropy_coeff > 0``; the entropy
-        itself is reported (detached) when it has a closed form or is needed anyway."""
-        if self.entropy_coeff == 0 and (not diagnostics or not has_analytic_entropy(dist)):
-            return {}  # a sampled estimate only for a diagnostic: not worth a draw per update
-        entropy = entropy_of(dist, tensordict.batch_size)
-        out = {"entropy": entropy.detach().mean()}
-        if self.entropy_coeff > 0:
-            out["loss_entropy"] = -self.entropy_coeff * entropy.mean()
-        return out
+        return terms.critic_terms(self, tensordict, diagnostics=False)["loss_critic"]
 
     @staticmethod
     def _output(**terms: Tensor) -> TensorDictBase:

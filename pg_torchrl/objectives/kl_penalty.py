@@ -20,6 +20,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 
 from pg_torchrl._checks import check_number
+from pg_torchrl.objectives import terms
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import kl_penalized_surrogate_loss
 
@@ -85,15 +86,15 @@ class KLPenaltyLoss(PolicyGradientLoss):
         return [*super().in_keys, self.tensor_keys.sample_log_prob, *self.actor_network.dist_params_keys]
 
     def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
-        td, advantage = self._batch_and_advantage(tensordict)
-        dist = self._dist(td)
-        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td, dist)  # log of eq. (1)
-        kl = self._kl(td, dist)
+        td, advantage = terms.batch_and_advantage(self, tensordict)
+        dist = terms.policy_dist(self, td)
+        log_ratio = terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist)  # log of eq. (1)
+        kl = terms.kl(self, td, dist)
         out = self._output(
             loss_objective=kl_penalized_surrogate_loss(log_ratio, advantage, kl, self.beta),  # −eq. (2)
             kl=kl.detach().mean(),
-            **self._critic_terms(td, diagnostics=diagnostics),  # eq. (3)
-            **self._entropy_terms(dist, td, diagnostics=diagnostics),
+            **terms.critic_terms(self, td, diagnostics=diagnostics),  # eq. (3)
+            **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),
         )
         if diagnostics:
             with torch.no_grad():

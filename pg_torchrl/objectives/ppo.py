@@ -26,6 +26,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 
 from pg_torchrl._checks import check_number
+from pg_torchrl.objectives import terms
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import clipped_surrogate_loss, k3_kl
 
@@ -128,13 +129,13 @@ class PPOClipLoss(PolicyGradientLoss):
         return keys
 
     def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
-        td, advantage = self._batch_and_advantage(tensordict)  # eq. (6) with normalize_advantage
-        dist = self._dist(td)
-        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td, dist)  # log of eq. (1)
+        td, advantage = terms.batch_and_advantage(self, tensordict)  # eq. (6) with normalize_advantage
+        dist = terms.policy_dist(self, td)
+        log_ratio = terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist)  # log of eq. (1)
         out = self._output(
             loss_objective=clipped_surrogate_loss(log_ratio, advantage, self.clip_epsilon),  # −eq. (2)
-            **self._critic_terms(td, clip=self.clip_value, diagnostics=diagnostics),  # eq. (3) / (3')
-            **self._entropy_terms(dist, td, diagnostics=diagnostics),  # eq. (4)
+            **terms.critic_terms(self, td, clip=self.clip_value, diagnostics=diagnostics),  # eq. (3) / (3')
+            **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),  # eq. (4)
         )
         with torch.no_grad():
             out.set("kl_approx", k3_kl(log_ratio).mean())  # eq. (5)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from tensordict import TensorDictBase
 
+from pg_torchrl.objectives import terms
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import score_function_loss
 
@@ -64,10 +65,10 @@ class ReinforceLoss(PolicyGradientLoss):
     """
 
     def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
-        td, advantage = self._batch_and_advantage(tensordict)
-        dist = self._dist(td)
+        td, advantage = terms.batch_and_advantage(self, tensordict)
+        dist = terms.policy_dist(self, td)
         return self._output(
-            loss_objective=score_function_loss(self._log_prob(td, dist), advantage),  # eq. (3)
-            **self._critic_terms(td, diagnostics=diagnostics),  # eq. (4), with a critic
-            **self._entropy_terms(dist, td, diagnostics=diagnostics),  # eq. (5), with entropy_coeff > 0
+            loss_objective=score_function_loss(terms.log_prob(self, td, dist), advantage),  # eq. (3)
+            **terms.critic_terms(self, td, diagnostics=diagnostics),  # eq. (4), with a critic
+            **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),  # eq. (5), with entropy_coeff > 0
         )

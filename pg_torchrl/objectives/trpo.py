@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from torch import Tensor
 
+from pg_torchrl.objectives import terms
 from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.objectives.functional import importance_weighted_surrogate_loss
 
@@ -71,26 +72,26 @@ class TRPOLoss(PolicyGradientLoss):
     def surrogate_loss(self, tensordict: TensorDictBase) -> Tensor:
         """``−L(θ) − c_H·H̄`` (eq. 2, and eq. 6 when c_H > 0), differentiable in θ: what the trust-region step
         minimizes."""
-        td, advantage = self._batch_and_advantage(tensordict)
-        dist = self._dist(td)
-        loss = importance_weighted_surrogate_loss(self._log_prob(td, dist) - self._old_log_prob(td, dist), advantage)
-        return loss + self._entropy_terms(dist, td, diagnostics=False).get("loss_entropy", 0.0)
+        td, advantage = terms.batch_and_advantage(self, tensordict)
+        dist = terms.policy_dist(self, td)
+        loss = importance_weighted_surrogate_loss(terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist), advantage)
+        return loss + terms.entropy_terms(self, dist, td, diagnostics=False).get("loss_entropy", 0.0)
 
     def mean_kl(self, tensordict: TensorDictBase) -> Tensor:
         """``D̄_KL(π_old ‖ πθ)`` (eq. 3, analytic; eq. 4 where no closed form exists), differentiable in θ."""
-        return self._kl(tensordict, self._dist(tensordict)).mean()
+        return terms.kl(self, tensordict, terms.policy_dist(self, tensordict)).mean()
 
     def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
-        td, advantage = self._batch_and_advantage(tensordict)
-        dist = self._dist(td)
-        log_ratio = self._log_prob(td, dist) - self._old_log_prob(td, dist)  # log of eq. (1)
+        td, advantage = terms.batch_and_advantage(self, tensordict)
+        dist = terms.policy_dist(self, td)
+        log_ratio = terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist)  # log of eq. (1)
         out = self._output(
             loss_objective=importance_weighted_surrogate_loss(log_ratio, advantage),  # eq. (2)
-            **self._critic_terms(td, diagnostics=diagnostics),  # eq. (5)
-            **self._entropy_terms(dist, td, diagnostics=diagnostics),  # eq. (6)
+            **terms.critic_terms(self, td, diagnostics=diagnostics),  # eq. (5)
+            **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),  # eq. (6)
         )
         if diagnostics:
             with torch.no_grad():
-                out.set("kl", self._kl(td, dist).mean())
+                out.set("kl", terms.kl(self, td, dist).mean())
                 out.set("ratio_mean", log_ratio.exp().mean())
         return out
