@@ -7,11 +7,17 @@ from pathlib import Path
 from pg_torchrl.app._io import WriteError, atomic_write
 from pg_torchrl.envs.compat import flush_logger
 
-__all__ = ["make_logger", "log_scalars", "flush", "cut_csv_logs"]
+__all__ = ["make_logger", "log_scalars", "flush", "close", "cut_csv_logs"]
 
 
-def make_logger(backend: str, run_dir: Path):
-    """``logger.backend``: ``csv`` (TorchRL's ``CSVLogger``), ``tensorboard`` or ``none`` (None)."""
+def make_logger(cfg, run_dir: Path):
+    """``logger.backend`` through TorchRL's loggers: ``csv`` (``CSVLogger``), ``tensorboard``, ``wandb``
+    (``WandbLogger``; ``logger.project``, ``logger.offline``, the run ``logger.run_id`` — set on a new run, so
+    that a resume logs to the same one), ``mlflow`` (``MLFlowLogger``; the experiment ``logger.project`` on
+    ``logger.tracking_uri``, by default a SQLite store ``mlflow.db`` in the run directory; a resume starts a new MLflow run
+    in the same experiment, as TorchRL's logger cannot reopen one) or ``none`` (None). wandb and mlflow get the
+    run's config as hyperparameters."""
+    backend, run_dir = cfg.logger.backend, Path(run_dir)
     if backend == "csv":
         from torchrl.record.loggers import CSVLogger
 
@@ -21,17 +27,61 @@ def make_logger(backend: str, run_dir: Path):
             if d.is_dir() and not any(d.iterdir()):
                 d.rmdir()
         return logger
-    if backend == "tensorboard":
-        from torchrl.record.loggers import TensorboardLogger
+    if backend == "none":
+        return None
+    extra = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}[backend]
+    try:
+        if backend == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
 
-        try:
             return TensorboardLogger(exp_name="logs", log_dir=str(run_dir))
-        except ImportError:
-            raise ImportError(
-                "logger.backend=tensorboard needs the tensorboard package: "
-                "pip install -c constraints.txt -e '.[tensorboard]' (or use logger.backend=csv)"
-            ) from None
-    return None
+        import importlib
+
+        importlib.import_module(extra)  # TorchRL's loggers raise a bare ImportError without it
+    except ImportError:
+        raise ImportError(f"logger.backend={backend} needs the {extra} package: "
+                          f"pip install -c constraints.txt -e '.[{extra}]' (or use logger.backend=csv)") from None
+    from pg_torchrl.app.config import to_dict
+
+    if backend == "wandb":
+        import uuid
+
+        from torchrl.record.loggers import WandbLogger
+
+        if cfg.logger.run_id is None:  # saved in the config (and the checkpoint): a resume continues this run
+            cfg.logger.run_id = uuid.uuid4().hex[:12]
+        logger = WandbLogger(exp_name=run_dir.name, offline=cfg.logger.offline, save_dir=str(run_dir / "logs"),
+                             id=cfg.logger.run_id, project=cfg.logger.project, log_env_packages=False)
+    else:
+        from torchrl.record.loggers import MLFlowLogger
+
+        # a local SQLite store by default (MLflow 3 refuses its old file store), artifacts beside it
+        uri = cfg.logger.tracking_uri or f"sqlite:///{(run_dir / 'mlflow.db').resolve()}"
+        logger = MLFlowLogger(exp_name=cfg.logger.project, tracking_uri=uri, tags={"run_dir": str(run_dir)},
+                              artifact_location=(run_dir / "mlartifacts").resolve().as_uri())
+    logger.log_hparams(_flat(to_dict(cfg)))
+    return logger
+
+
+def close(logger) -> None:
+    """End a wandb / mlflow run (the CSV and TensorBoard files are flushed at each checkpoint)."""
+    experiment = getattr(logger, "experiment", None)
+    if type(logger).__name__ == "WandbLogger" and hasattr(experiment, "finish"):
+        experiment.finish()
+    elif type(logger).__name__ == "MLFlowLogger":
+        import mlflow
+
+        mlflow.end_run()
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict) and value:
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value if isinstance(value, (int, float, str, bool)) else str(value)
+    return out
 
 
 def log_scalars(logger, scalars: dict[str, float], step: int) -> None:

@@ -29,7 +29,7 @@ from pg_torchrl.app.schema_fields import MISSING, ctor, from_loss, from_update
 __all__ = ["TrainConfig", "ConfigError", "MISSING", "describe", "field_docs", "keys",
            "LOGGERS", "COLLECTOR_BACKENDS", "INITS", "OPTIMIZERS"]
 
-LOGGERS = ("csv", "tensorboard", "none")
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow", "none")
 COLLECTOR_BACKENDS = ("local", "ray")
 INITS = ("default", "orthogonal")  # how build.py initializes the config's networks
 OPTIMIZERS = ("adam", "rmsprop")
@@ -131,7 +131,12 @@ class EvalConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: str = "csv"  # csv | tensorboard | none
+    backend: str = "csv"  # csv | tensorboard | wandb | mlflow | none (TorchRL's loggers)
+    project: str = "pg_torchrl"  # wandb: the project; mlflow: the experiment
+    # wandb: the run to log to (null: a new one, whose id is saved here so that a resume continues it)
+    run_id: Optional[str] = None
+    offline: bool = False  # wandb: offline mode (synced later with `wandb sync`)
+    tracking_uri: Optional[str] = None  # mlflow: the tracking server or store (null: sqlite <run dir>/mlflow.db)
     run_dir: str = "runs"  # runs go to <run_dir>/<name>
     name: Optional[str] = None  # default: <algorithm>_<env>_<estimator>_s<seed>_<time>
     checkpoint_interval: int = 10  # iterations between checkpoints (0: only at the end)

@@ -97,7 +97,7 @@ class Trainer:
                               "every batch would train with step size 0")
         self.update = algorithm.update(self.loss, cfg, linear_schedule(c.frames_per_batch, c.total_frames,
                                                                        start=schedule[0], factor=schedule[1]))
-        self.logger = logs.make_logger(cfg.logger.backend, self.run_dir)
+        self.logger = logs.make_logger(cfg, self.run_dir)
         self.history = History()
         self.iteration = self.frames = 0
         self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
@@ -113,7 +113,9 @@ class Trainer:
         restore_run(self, state, weights_only=weights_only)
 
     def close(self) -> None:
-        """Release the run directory's lock."""
+        """End the logger's run (wandb, mlflow) and release the run directory's lock."""
+        if self.logger is not None:
+            logs.close(self.logger)
         self.dir.release()
 
     def checkpoint(self) -> Path:
