@@ -66,13 +66,9 @@ def logits_actor(in_key: str = "logits_in", dist=torch.distributions.Categorical
 
 
 def install_hint(module: str, name: str) -> str:
-    """The skip reason of a test that needs ``module``, from the extra ``name``."""
+    """The skip reason of a test that needs ``module``, from the extra ``name``:
+    ``pytest.importorskip(module, reason=install_hint(module, name))``."""
     return f"needs {module}: pip install -c constraints.txt -e '.[{name}]'"
-
-
-def need(module: str, name: str):
-    """Import ``module`` or skip, saying which extra installs it."""
-    return pytest.importorskip(module, reason=install_hint(module, name))
 
 
 def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, stop_after: int = 1):
@@ -224,5 +220,5 @@ def _repository_unchanged(request):
     new = sorted(line for line, stamp in now.items() if _last_listing[0].get(line, -1) != stamp)
     _last_listing[0] = now
     if new:
-        pytest.fail(f"{request.node.nodeid} wrote into the repository ({ROOT}): {new}; write under tmp_path",
-                    pytrace=False)
+        pytest.fail(f"{request.node.nodeid} wrote into the repository ({ROOT}): {new}; write under tmp_path "
+                    "(or was a file edited while it ran?)", pytrace=False)
