@@ -1,13 +1,11 @@
 """A2CLoss: hand-derived actor and critic gradients, gradient routing, shared trunks, learning."""
-from pathlib import Path
-
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from torch import nn
-from torch.distributions import Categorical
-from torchrl.modules import ProbabilisticActor, ValueOperator
+from torchrl.modules import ValueOperator
+
+from conftest import CONFIGS, logits_actor
 
 from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
@@ -15,14 +13,6 @@ from pg_torchrl.models import make_actor_critic
 from pg_torchrl.objectives import A2CLoss
 from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
-
-CONFIGS = Path(__file__).parent.parent / "configs"
-
-
-def logits_actor():
-    return ProbabilisticActor(TensorDictModule(nn.Identity(), ["logits_in"], ["logits"]), in_keys=["logits"],
-                              distribution_class=Categorical, return_log_prob=True)
-
 
 def test_gradients_match_hand_derivation():
     torch.manual_seed(0)

@@ -5,11 +5,13 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT, install_hint
+
+SB3 = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
+                         reason=install_hint("stable_baselines3", "bench"))
 
 
 def harness(tmp_path, *args):
@@ -29,7 +31,7 @@ def test_harness_ours_only(tmp_path):
     assert (tmp_path / "plots" / "reinforce_CartPole-v1.png").is_file()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None, reason="bench extra not installed")
+@SB3
 def test_harness_with_the_sb3_peer(tmp_path):
     stdout, results = harness(tmp_path, "--suite", "quick", "--cells", "a2c/CartPole-v1", "--frames", "10000",
                               "--peers", "sb3")
@@ -38,7 +40,7 @@ def test_harness_with_the_sb3_peer(tmp_path):
     assert "| a2c | CartPole-v1 | Stable-Baselines3 2.9 | DummyVecEnv |" in stdout
 
 
-@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None, reason="bench extra not installed")
+@SB3
 def test_jobs_2_runs_ours_and_the_peer_side_by_side(tmp_path):
     stdout, results = harness(tmp_path, "--suite", "quick", "--cells", "a2c/CartPole-v1", "--frames", "2000",
                               "--peers", "sb3", "--jobs", "2")

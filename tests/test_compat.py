@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from torchrl.envs import EnvBase, MultiThreadedEnv
 
+from conftest import install_hint
 from pg_torchrl.envs import VectorGymEnv, make_vector_env
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, flush_logger, generic_step_needed, set_np_random
 
@@ -57,7 +58,7 @@ def test_csv_logger_keeps_its_open_files(tmp_path):
 
 
 def test_envpool_pool_is_the_multithreaded_envs_env():
-    pytest.importorskip("envpool", reason="the envpool extra: pip install -c constraints.txt -e '.[envpool]'")
+    pytest.importorskip("envpool", reason=install_hint("envpool", "envpool"))
     from pg_torchrl.envs import EnvpoolEnv
     from pg_torchrl.envs.compat import envpool_pool
 

@@ -1,14 +1,13 @@
 """Every config in configs/ loads; bad keys, types and values fail naming them."""
-from pathlib import Path
-
 import gymnasium as gym
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import CONFIGS as CONFIG_DIR, install_hint
 from pg_torchrl.app.config import ConfigError, TrainConfig, from_dict, load_config, to_dict
 
-CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.yaml"))
-BASE = Path(__file__).parent.parent / "configs" / "reinforce_cartpole.yaml"
+CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
+BASE = CONFIG_DIR / "reinforce_cartpole.yaml"
 
 
 def test_there_are_configs():
@@ -18,7 +17,7 @@ def test_there_are_configs():
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
 def test_every_config_loads(path):
     if "mujoco" in gym.spec(OmegaConf.load(path).env.id).entry_point:  # Hopper-v5, ...: the mujoco extra
-        pytest.importorskip("mujoco")
+        pytest.importorskip("mujoco", reason=install_hint("mujoco", "mujoco"))
     cfg = load_config(path)
     assert isinstance(cfg, TrainConfig)
     assert from_dict(to_dict(cfg)) == cfg

@@ -1,20 +1,18 @@
 """``device: cuda``: the networks, losses, estimators and batches on the GPU, the envs on the CPU (skipped
 without CUDA)."""
-from pathlib import Path
-
 import pytest
 import torch
 
-from pg_torchrl.app.config import load_config
+from conftest import run_config
+
 from pg_torchrl.app.trainer import Trainer
 
-pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-CONFIGS = Path(__file__).parent.parent / "configs"
+pytestmark = pytest.mark.skipif(not torch.cuda.is_available(),
+                                reason="no CUDA device (on a machine with one: python -m pytest tests/test_cuda.py)")
 
 
 def cfg(tmp_path, config, *extra):
-    return load_config(CONFIGS / config, ["device=cuda", f"logger.run_dir={tmp_path}", "logger.name=run",
-                                          "logger.progress=false", "eval.interval=0", "eval.episodes=3", *extra])
+    return run_config(config, tmp_path, "device=cuda", "eval.interval=0", "eval.episodes=3", *extra)
 
 
 @pytest.mark.parametrize("config, frames", [("ppo_cartpole.yaml", 2560), ("reinforce_cartpole.yaml", 8000),

@@ -6,10 +6,11 @@ import sys
 import pytest
 import torch
 
+from conftest import CONFIGS, install_hint
 from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.envs import make_env
 
-pytest.importorskip("envpool")
+pytest.importorskip("envpool", reason=install_hint("envpool", "envpool"))
 
 STEPS = 300
 
@@ -38,7 +39,7 @@ def check_semantics(td):
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1", "Hopper-v5"])
 def test_envpool_batches_mean_what_vector_batches_mean(env_id):
     if env_id.startswith("Hopper"):
-        pytest.importorskip("mujoco")
+        pytest.importorskip("mujoco", reason=install_hint("mujoco", "mujoco"))
     env_v, td_v = rollout(env_id, "vector")
     env_p, td_p = rollout(env_id, "envpool")
     assert {k: (s.shape, s.dtype) for k, s in env_p.observation_spec.items()} == \
@@ -80,7 +81,7 @@ def test_unknown_envpool_id_and_missing_envpool_are_clear_errors(tmp_path, monke
 def test_ppo_trains_on_envpool(tmp_path):
     from pg_torchrl.app.trainer import Trainer
 
-    cfg = load_config("configs/ppo_cartpole.yaml", ["env.backend=envpool", "collector.total_frames=2560",
+    cfg = load_config(CONFIGS / "ppo_cartpole.yaml", ["env.backend=envpool", "collector.total_frames=2560",
                                                     f"logger.run_dir={tmp_path}", "logger.progress=false",
                                                     "eval.interval=0", "eval.episodes=3"])
     summary = Trainer(cfg).train()

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import CONFIGS
 from pg_torchrl.app import cli
 from pg_torchrl.app.checkpoint import CHECKPOINT_FORMAT, CheckpointError, load_checkpoint, save_checkpoint
 from pg_torchrl.app.config import ConfigError, apply_overrides, check_resume, load_config
 
-ROOT = Path(__file__).parent.parent
-PPO = ROOT / "configs" / "ppo_cartpole.yaml"  # batches of 256 frames
+PPO = CONFIGS / "ppo_cartpole.yaml"  # batches of 256 frames
 TINY = ["eval.episodes=2", "logger.progress=false", "logger.name=run"]
 
 
@@ -144,8 +144,8 @@ def test_readme_resume_extends_a_run_to_whole_batches(tmp_path, checkpoint, caps
     (PPO, "optim.lr=inf"), (PPO, "optim.critic_lr=nan"), (PPO, "optim.max_grad_norm=inf"),
     (PPO, "loss.entropy_coeff=inf"), (PPO, "loss.critic_coeff=nan"), (PPO, "estimator.gamma=nan"),
     (PPO, "estimator.lmbda=nan"), (PPO, "ppo.target_kl=inf"), (PPO, "ppo.clip_value=inf"),
-    (PPO, "ppo_kl.beta=inf"), (ROOT / "configs" / "trpo_cartpole.yaml", "trpo.max_kl=inf"),
-    (ROOT / "configs" / "trpo_cartpole.yaml", "trpo.damping=nan"),
+    (PPO, "ppo_kl.beta=inf"), (CONFIGS / "trpo_cartpole.yaml", "trpo.max_kl=inf"),
+    (CONFIGS / "trpo_cartpole.yaml", "trpo.damping=nan"),
 ])
 def test_non_finite_floats_are_refused(config, override):
     key = override.split("=")[0]

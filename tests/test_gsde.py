@@ -8,6 +8,7 @@ from torch import nn
 from torchrl.envs import ExplorationType, set_exploration_type
 from torchrl.modules import IndependentNormal
 
+from conftest import CONFIGS, run_config
 from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import (
@@ -17,9 +18,6 @@ from pg_torchrl.models import (
     make_actor_critic,
     reset_exploration_noise,
 )
-
-QUIET = ["logger.backend=none", "logger.progress=false", "eval.episodes=2"]
-
 
 def head(action_dim=3, obs_dim=5, width=4, init_log_std=-0.7, sample_freq=-1):
     torch.manual_seed(0)
@@ -112,18 +110,18 @@ def test_refusals():
                            ([*gsde, "model.shared=true"], "model.shared"),
                            (["model.exploration=noisy"], "model.exploration")]:
         with pytest.raises(ConfigError, match=key):
-            load_config("configs/ppo_pendulum.yaml", overrides)
+            load_config(CONFIGS / "ppo_pendulum.yaml", overrides)
     with pytest.raises(ConfigError, match="gSDE needs Box actions"):
-        load_config("configs/ppo_cartpole.yaml", ["model.exploration=gsde", "model.continuous_distribution=normal"])
+        load_config(CONFIGS / "ppo_cartpole.yaml", ["model.exploration=gsde", "model.continuous_distribution=normal"])
 
 
 @pytest.mark.parametrize("algorithm", ["ppo", "a2c", "trpo"])
 def test_every_algorithm_with_a_critic_trains_with_gsde(algorithm, tmp_path):
     from pg_torchrl.app.trainer import Trainer
 
-    cfg = load_config(f"configs/{algorithm}_pendulum.yaml", [
-        *QUIET, "collector.total_frames=2048", f"logger.run_dir={tmp_path}", "model.exploration=gsde",
-        "model.continuous_distribution=normal_clipped", "model.sde_sample_freq=4", "eval.interval=0"])
+    cfg = run_config(f"{algorithm}_pendulum.yaml", tmp_path, "logger.backend=none", "eval.episodes=2",
+                     "collector.total_frames=2048", "model.exploration=gsde",
+                     "model.continuous_distribution=normal_clipped", "model.sde_sample_freq=4", "eval.interval=0")
     trainer = Trainer(cfg)
     before = trainer.actor.module[0].module.log_std.detach().clone()
     out = trainer.train()

@@ -1,20 +1,16 @@
 """KLPenaltyLoss (the seed's KL-penalized surrogate): the gradient at θ_old is the vanilla policy gradient,
 the KL term, parity with TorchRL's KLPENPPOLoss and the deliberate difference, the adaptive-β update."""
-from pathlib import Path
-
 import pytest
 import torch
 from torch import distributions as d
 from torchrl.objectives import KLPENPPOLoss
 
-from pg_torchrl.app.config import load_config
+from conftest import run_config
 from pg_torchrl.objectives import KLPenaltyLoss, ReinforceLoss
 from pg_torchrl.optim import flat_grad
 from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.updates import KLPenaltyUpdate
 from test_ppo import collected  # noqa: E402  (tests/ is on sys.path under pytest)
-
-CONFIGS = Path(__file__).parent.parent / "configs"
 
 
 def perturb(*modules, scale=0.3, seed=1):
@@ -81,18 +77,17 @@ def test_parity_with_torchrl_klpen_ppo_loss(env_id):
     assert not torch.allclose(g_theirs, flat_grad(a["loss_objective"], params, retain_graph=True), rtol=1e-2)
 
 
-def update_and_batch(*overrides):
-    cfg = load_config(CONFIGS / "ppo_kl_cartpole.yaml", [
-        "collector.frames_per_batch=128", "collector.total_frames=1280", "logger.backend=none",
-        "logger.progress=false", *overrides])
-    trainer = Trainer(cfg, run_dir="/tmp/unused")
+def update_and_batch(tmp_path, *overrides):
+    cfg = run_config("ppo_kl_cartpole.yaml", tmp_path, "collector.frames_per_batch=128", "collector.total_frames=1280",
+                     "logger.backend=none", *overrides)
+    trainer = Trainer(cfg)
     _, _, batch = collected("CartPole-v1")
     return trainer.update, batch.reshape(8, 16)
 
 
 @pytest.mark.parametrize("target,beta", [(1e-9, 2.0), (10.0, 0.5), ("null", 1.0)])
-def test_adaptive_beta_doubles_above_and_halves_below_the_target(target, beta):
-    update, batch = update_and_batch("optim.epochs=4", f"ppo_kl.target_kl={target}", "ppo_kl.beta=1.0")
+def test_adaptive_beta_doubles_above_and_halves_below_the_target(target, beta, tmp_path):
+    update, batch = update_and_batch(tmp_path, "optim.epochs=4", f"ppo_kl.target_kl={target}", "ppo_kl.beta=1.0")
     assert isinstance(update, KLPenaltyUpdate)
     logs = update(batch)
     assert logs["kl_penalty/beta"] == beta and update.loss.beta == beta and logs["kl_penalty/kl"] > 0
@@ -100,8 +95,7 @@ def test_adaptive_beta_doubles_above_and_halves_below_the_target(target, beta):
 
 
 def test_ppo_kl_config_trains(tmp_path):
-    cfg = load_config(CONFIGS / "ppo_kl_cartpole.yaml", [
-        "collector.total_frames=2560", "eval.episodes=2", "logger.backend=none", "logger.progress=false",
-        f"logger.run_dir={tmp_path}"])
+    cfg = run_config("ppo_kl_cartpole.yaml", tmp_path, "collector.total_frames=2560", "eval.episodes=2",
+                     "logger.backend=none")
     summary = Trainer(cfg).train()
     assert summary["frames"] == 2560 and summary["eval_return"] > 0

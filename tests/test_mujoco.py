@@ -1,21 +1,20 @@
 """MuJoCo (the ``mujoco`` extra; skipped without it): Hopper-v5, HalfCheetah-v5 and Walker2d-v5 through our
 ``make_env`` step exactly as gymnasium's own env on the same seed and actions, and every MuJoCo config trains
 a few hundred steps through the Trainer (and one through the CLI) with running observation normalization."""
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("mujoco")
+from conftest import CONFIGS, QUIET, RESUMABLE, install_hint, same_logs, same_run, whole_and_resumed
+
+pytest.importorskip("mujoco", reason=install_hint("mujoco", "mujoco"))
 
 from pg_torchrl.app import cli
 from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.app.trainer import Trainer
 
-CONFIGS = Path(__file__).parent.parent / "configs"
 ENVS = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d"}
 TINY = {  # a few hundred steps: one or two batches, few epochs, one evaluation episode at the end
     "ppo": ["collector.frames_per_batch=256", "collector.total_frames=512", "optim.epochs=1",
@@ -24,8 +23,7 @@ TINY = {  # a few hundred steps: one or two batches, few epochs, one evaluation 
              "optim.num_minibatches=2"],
     "a2c": ["collector.total_frames=300"],
 }
-QUIET = ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0", "eval.interval=0",
-         "eval.episodes=1"]
+ONE_EPISODE = [*QUIET, "eval.episodes=1"]
 
 
 @pytest.mark.parametrize("env_id", list(ENVS))
@@ -62,7 +60,7 @@ def test_make_env_steps_as_gymnasium_does(env_id):
 @pytest.mark.parametrize("env_id", list(ENVS))
 def test_every_mujoco_config_trains_a_few_hundred_steps(algorithm, env_id, tmp_path):
     cfg = load_config(CONFIGS / f"{algorithm}_{ENVS[env_id]}.yaml",
-                      [*TINY[algorithm], *QUIET, f"logger.run_dir={tmp_path}", "logger.name=run"])
+                      [*TINY[algorithm], *ONE_EPISODE, f"logger.run_dir={tmp_path}", "logger.name=run"])
     assert cfg.env.running_obs_norm and cfg.env.normalize_reward
     trainer = Trainer(cfg)
     summary = trainer.train()
@@ -72,7 +70,7 @@ def test_every_mujoco_config_trains_a_few_hundred_steps(algorithm, env_id, tmp_p
 
 
 def test_the_cli_trains_a_mujoco_config(tmp_path):
-    rc = cli.main(["train", str(CONFIGS / "a2c_hopper.yaml"), *TINY["a2c"], *QUIET, "logger.backend=csv",
+    rc = cli.main(["train", str(CONFIGS / "a2c_hopper.yaml"), *TINY["a2c"], *ONE_EPISODE, "logger.backend=csv",
                    f"logger.run_dir={tmp_path}", "logger.name=run"])
     assert rc == 0 and (tmp_path / "run" / "checkpoint.pt").is_file()
 
@@ -81,13 +79,8 @@ def test_resume_is_exact_on_mujoco(tmp_path):
     """The checkpoint holds the simulations (MuJoCo envs pickle as their constructor arguments only), the
     running observation and reward statistics: stopped after its second batch and resumed, a run ends
     bit-identical to the same run uninterrupted."""
-
-    from test_resume import same_logs, same_run, whole_and_resumed
-
-
     common = ["collector.frames_per_batch=128", "collector.total_frames=512", "optim.epochs=1",
-              "optim.num_minibatches=2", "logger.progress=false", "logger.checkpoint_interval=1", "eval.interval=2",
-              "eval.episodes=1"]
+              "optim.num_minibatches=2", *RESUMABLE, "eval.episodes=1"]
     whole, resumed = whole_and_resumed(CONFIGS / "ppo_hopper.yaml", common, tmp_path)
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())

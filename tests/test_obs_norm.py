@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from test_resume import CONFIGS, QUIET, same_logs, same_run, whole_and_resumed
 
+from conftest import CONFIGS, RESUMABLE, install_hint, run_config, same_logs, same_run, whole_and_resumed
 from pg_torchrl.app.config import ConfigError, check_resume, load_config
 from pg_torchrl.envs.obs_norm import RunningObsNorm
 from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
@@ -46,7 +46,7 @@ def test_equals_a_direct_computation_and_a_reset_is_normalized_not_counted():
 
 
 def test_equals_sb3_vecnormalize_on_the_same_stream():
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason=install_hint("stable_baselines3", "bench"))
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -101,10 +101,9 @@ def test_config_keys():
 
 
 def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
-    cfg = load_config(CONFIGS / "ppo_pendulum.yaml", [
-        "env.normalize_obs=false", "env.running_obs_norm=true", "collector.frames_per_batch=512",
-        "collector.total_frames=1024", "optim.num_minibatches=4", "optim.epochs=1", *QUIET,
-        f"logger.run_dir={tmp_path}", "logger.name=a"])
+    cfg = run_config("ppo_pendulum.yaml", tmp_path, "env.normalize_obs=false", "env.running_obs_norm=true",
+                     "collector.frames_per_batch=512", "collector.total_frames=1024", "optim.num_minibatches=4",
+                     "optim.epochs=1", *RESUMABLE, "logger.name=a")
     trainer = Trainer(cfg)
     assert isinstance(trainer.parts.obs_norm, RunningObsNorm) and trainer.parts.eval_obs_norm.mean is trainer.parts.obs_norm.mean
     trainer.train()  # evaluations ran (eval.interval=2 and at the end) without counting
@@ -118,7 +117,7 @@ def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
 def test_resume_is_exact_with_running_observation_normalization(tmp_path):
     common = ["env.normalize_obs=false", "env.running_obs_norm=true", "env.normalize_reward=true",
               "collector.frames_per_batch=1024", "collector.total_frames=4096", "optim.num_minibatches=8",
-              "optim.epochs=2", *QUIET]
+              "optim.epochs=2", *RESUMABLE]
     whole, resumed = whole_and_resumed(CONFIGS / "ppo_pendulum.yaml", common, tmp_path)
     assert 0 < float(resumed.parts.obs_norm.count) < 4096
     resumed.train()

@@ -14,11 +14,11 @@ from tensordict.nn import TensorDictModule
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
 import own_envs
+from conftest import CONFIGS
 from pg_torchrl import Trainer, load_config, trainer_from_checkpoint
 from pg_torchrl.app.config import ConfigError
 
 HERE = Path(__file__).parent
-CONFIGS = HERE.parent / "configs"
 OWN = "own_envs:Corridor-v0"
 TINY = ["collector.frames_per_batch=256", "collector.total_frames=1024", "env.num_envs=4", "eval.episodes=2",
         "eval.interval=2", "logger.checkpoint_interval=1", "logger.progress=false"]

@@ -1,19 +1,19 @@
 """PPOClipLoss: where the clip stops the gradient, r = 1 at θ_old, value clipping, parity with TorchRL's
 ClipPPOLoss; the PPO update rule (KL early stopping, annealing, advantage recomputation); learning."""
 import math
-from pathlib import Path
 
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.distributions import Categorical
 from torch.nn.functional import one_hot
 from torchrl.collectors import Collector
-from torchrl.modules import ProbabilisticActor, ValueOperator
+from torchrl.modules import ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+
+from conftest import CONFIGS, logits_actor
 
 from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
@@ -23,13 +23,7 @@ from pg_torchrl.optim import flat_grad
 from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator, remaining_budget
 from pg_torchrl.app.trainer import Trainer
 
-CONFIGS = Path(__file__).parent.parent / "configs"
 EPS = 0.2
-
-
-def logits_actor():
-    return ProbabilisticActor(TensorDictModule(nn.Identity(), ["logits_in"], ["logits"]), in_keys=["logits"],
-                              distribution_class=Categorical, return_log_prob=True)
 
 
 def value_from(key="v_in"):

@@ -1,8 +1,9 @@
 """The README's "compose it yourself" examples run as written (on smaller budgets)."""
 import re
-from pathlib import Path
 
-README = Path(__file__).parent.parent / "README.md"
+from conftest import ROOT
+
+README = ROOT / "README.md"
 
 
 def block(marker: str) -> str:

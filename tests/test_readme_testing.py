@@ -1,8 +1,9 @@
 """The README's "Test your own loss" example runs as written and finds what it says it finds."""
 import re
-from pathlib import Path
 
-README = Path(__file__).parent.parent / "README.md"
+from conftest import ROOT
+
+README = ROOT / "README.md"
 
 
 def test_testing_example_runs(capsys):

@@ -1,19 +1,16 @@
 """The registry is the one place that names algorithms and estimators; defaults have one source."""
 import inspect
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 import pg_torchrl.app.config as config_module
+from conftest import CONFIGS, run_config
 from pg_torchrl.app.algorithms import ALGORITHMS, ESTIMATORS, TRPOConfig, make_estimator
 from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.objectives import A2CLoss, TRPOLoss
 from pg_torchrl.optim import trust_region_step
 from pg_torchrl.app.trainer import Trainer
-
-CONFIGS = Path(__file__).parent.parent / "configs"
-
 
 def test_config_module_names_no_algorithm_or_estimator():
     source = inspect.getsource(config_module)
@@ -37,17 +34,17 @@ def test_every_algorithm_has_a_config_section_where_it_has_one_and_a_config_file
         assert any(load_config(p).algorithm == name for p in sorted(CONFIGS.glob(f"{name}_*.yaml"))), name
 
 
-def test_defaults_come_from_the_signatures():
+def test_defaults_come_from_the_signatures(tmp_path):
     sig = inspect.signature(trust_region_step).parameters
     for key, value in vars(TRPOConfig()).items():
         if key in sig:
             assert value == sig[key].default, key
     # loss.* left null: the loss class's own defaults (A2C: entropy 0.01, critic 0.5; TRPO: critic 1.0)
-    a2c = Trainer(load_config(None, ["algorithm=a2c", "model.critic=true", "estimator.name=n_step",
-                                     "logger.backend=none"]), run_dir="/tmp/unused").loss
+    a2c = Trainer(run_config(None, tmp_path / "a2c", "algorithm=a2c", "model.critic=true", "estimator.name=n_step",
+                             "logger.backend=none")).loss
     assert isinstance(a2c, A2CLoss) and (a2c.entropy_coeff, a2c.critic_coeff) == (0.01, 0.5)
-    trpo = Trainer(load_config(None, ["algorithm=trpo", "model.critic=true", "estimator.name=gae",
-                                      "logger.backend=none"]), run_dir="/tmp/unused")
+    trpo = Trainer(run_config(None, tmp_path / "trpo", "algorithm=trpo", "model.critic=true", "estimator.name=gae",
+                              "logger.backend=none"))
     assert isinstance(trpo.loss, TRPOLoss) and trpo.loss.critic_coeff == 1.0
     assert trpo.update.step_kwargs["max_kl"] == sig["max_kl"].default
 

@@ -9,16 +9,10 @@ from torch import nn
 from torch.distributions import Categorical, Normal, OneHotCategorical
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
+from conftest import logits_actor
+
 from pg_torchrl.objectives import ReinforceLoss
 from pg_torchrl.value import FullReturnEstimator, RewardToGoEstimator
-
-
-def logits_actor(dist=Categorical):
-    """An actor whose logits are the observation itself, so ∂L/∂observation = ∂L/∂logits."""
-    return ProbabilisticActor(
-        TensorDictModule(nn.Identity(), ["observation"], ["logits"]),
-        in_keys=["logits"], distribution_class=dist, return_log_prob=True,
-    )
 
 
 def test_gradient_matches_softmax_closed_form():
@@ -27,7 +21,7 @@ def test_gradient_matches_softmax_closed_form():
     logits = torch.randn(N, A, requires_grad=True)
     action = torch.randint(A, (N,))
     adv = torch.randn(N, 1)
-    loss = ReinforceLoss(logits_actor())
+    loss = ReinforceLoss(logits_actor("observation"))
     out = loss(TensorDict({"observation": logits, "action": action, "advantage": adv}, [N]))
     out["loss_objective"].backward()
     # ∂L/∂logits = −(onehot(a) − softmax(logits))·Â/N
@@ -43,7 +37,7 @@ def test_gradient_one_hot_categorical_equals_categorical():
     grads = []
     for dist, act in [(Categorical, action), (OneHotCategorical, nn.functional.one_hot(action, 4))]:
         x = logits.clone().requires_grad_()
-        ReinforceLoss(logits_actor(dist))(
+        ReinforceLoss(logits_actor("observation", dist))(
             TensorDict({"observation": x, "action": act, "advantage": adv}, [5])
         )["loss_objective"].backward()
         grads.append(x.grad)
@@ -107,8 +101,8 @@ def test_entropy_term_is_mean_entropy_and_off_by_default():
     torch.manual_seed(0)
     logits = torch.randn(5, 3)
     td = TensorDict({"observation": logits, "action": torch.randint(3, (5,)), "advantage": torch.randn(5, 1)}, [5])
-    assert "loss_entropy" not in ReinforceLoss(logits_actor())(td).keys()
-    out = ReinforceLoss(logits_actor(), entropy_coeff=0.1)(td)
+    assert "loss_entropy" not in ReinforceLoss(logits_actor("observation"))(td).keys()
+    out = ReinforceLoss(logits_actor("observation"), entropy_coeff=0.1)(td)
     torch.testing.assert_close(out["loss_entropy"], -0.1 * Categorical(logits=logits).entropy().mean())
 
 

@@ -13,14 +13,13 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import CONFIGS, RESUMABLE, run_config, same_logs, same_run, whole_and_resumed
 from pg_torchrl.app import cli
 from pg_torchrl.app.checkpoint import load_checkpoint
 from pg_torchrl.app.config import ConfigError, load_config
 from pg_torchrl.app.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
 from pg_torchrl.updates import NonFiniteLossError
 
-CONFIGS = Path(__file__).parent.parent / "configs"
-QUIET = ["logger.progress=false", "logger.checkpoint_interval=1", "eval.interval=2", "eval.episodes=3"]
 # (config, budget): a few seconds of training each, several checkpoints to be killed between
 CELLS = {"ppo": ("ppo_cartpole.yaml", 7680), "a2c": ("a2c_cartpole.yaml", 3000), "trpo": ("trpo_cartpole.yaml", 16384),
          "reinforce": ("reinforce_cartpole.yaml", 32000)}
@@ -28,38 +27,7 @@ CELLS = {"ppo": ("ppo_cartpole.yaml", 7680), "a2c": ("a2c_cartpole.yaml", 3000),
 
 def train_cmd(config: str, frames: int, run_dir: Path) -> list[str]:
     return [sys.executable, "-m", "pg_torchrl.app.cli", "train", str(CONFIGS / config), f"collector.total_frames={frames}",
-            f"logger.run_dir={run_dir}", "logger.name=run", *QUIET]
-
-
-def same_run(a: dict, b: dict) -> None:
-    """Two final checkpoints agree bit for bit in everything but wall-clock time."""
-    for key in ("actor", "critic", "obs_norm"):
-        if a[key] is not None:
-            for name in a[key]:
-                assert torch.equal(a[key][name], b[key][name]), (key, name)
-    opt_a, opt_b = a["update"]["optimizer"]["state"], b["update"]["optimizer"]["state"]
-    for i in opt_a:
-        for k in opt_a[i]:
-            assert torch.equal(opt_a[i][k], opt_b[i][k]), ("optimizer", i, k)
-    ha, hb = dict(a["history"]), dict(b["history"])
-    ha.pop("eval_seconds"), hb.pop("eval_seconds")
-    assert repr(ha) == repr(hb)  # (NaN == NaN is False; their reprs agree)
-    assert (a["iteration"], a["frames"]) == (b["iteration"], b["frames"])
-
-
-def same_logs(a: Path, b: Path) -> None:
-    root_a, root_b = a / "logs" / "scalars", b / "logs" / "scalars"
-    files = sorted(str(p.relative_to(root_a)) for p in root_a.rglob("*.csv"))
-    assert files == sorted(str(p.relative_to(root_b)) for p in root_b.rglob("*.csv")) and files
-    for name in files:
-        rows_a = (root_a / name).read_text().splitlines()
-        rows_b = (root_b / name).read_text().splitlines()
-        steps = [int(r.split(",")[0]) for r in rows_b]
-        assert steps == sorted(set(steps)), f"{name}: a step logged twice or out of order after the resume"
-        if name != "train/fps.csv":  # the one clock-dependent value
-            assert rows_a == rows_b, name
-        else:
-            assert [r.split(",")[0] for r in rows_a] == [r.split(",")[0] for r in rows_b]
+            f"logger.run_dir={run_dir}", "logger.name=run", *RESUMABLE]
 
 
 @pytest.mark.parametrize("algorithm", list(CELLS))
@@ -102,10 +70,9 @@ def test_sigterm_saves_the_last_consistent_state_and_says_which(tmp_path):
 
 
 def tiny(tmp_path, *extra):
-    return load_config(CONFIGS / "reinforce_cartpole.yaml", [
-        "collector.frames_per_batch=800", "collector.total_frames=3200", "eval.episodes=3", "eval.interval=0",
-        "logger.checkpoint_interval=1", "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=run",
-        *extra])
+    return run_config("reinforce_cartpole.yaml", tmp_path, "collector.frames_per_batch=800",
+                      "collector.total_frames=3200", "eval.episodes=3", "eval.interval=0",
+                      "logger.checkpoint_interval=1", *extra)
 
 
 def test_a_second_signal_stops_at_once_and_saves_nothing_new(tmp_path, monkeypatch):
@@ -149,9 +116,8 @@ def test_run_directories_are_never_shared(tmp_path, monkeypatch):
 
 
 def test_non_finite_parameters_stop_the_run_and_the_last_good_checkpoint_stays(tmp_path):
-    cfg = load_config(CONFIGS / "a2c_cartpole.yaml", [
-        "optim.lr=1e38", "optim.critic_lr=1e38", "optim.max_grad_norm=null", "collector.total_frames=4000",
-        "logger.progress=false", "logger.checkpoint_interval=1", f"logger.run_dir={tmp_path}", "logger.name=run"])
+    cfg = run_config("a2c_cartpole.yaml", tmp_path, "optim.lr=1e38", "optim.critic_lr=1e38", "optim.max_grad_norm=null",
+                     "collector.total_frames=4000", "logger.checkpoint_interval=1")
     with pytest.raises(NonFiniteLossError, match=r"non-finite in the update of iteration \d+"):
         Trainer(cfg).train()
     ckpt = tmp_path / "run" / "checkpoint.pt"
@@ -161,9 +127,8 @@ def test_non_finite_parameters_stop_the_run_and_the_last_good_checkpoint_stays(t
 
 
 def test_evaluation_is_a_function_of_the_weights(tmp_path, monkeypatch):
-    trainer = Trainer(load_config(CONFIGS / "reinforce_cartpole.yaml", [
-        "collector.total_frames=8000", "eval.interval=1", "eval.episodes=4", "logger.progress=false",
-        f"logger.run_dir={tmp_path}", "logger.name=run"]))
+    trainer = Trainer(run_config("reinforce_cartpole.yaml", tmp_path, "collector.total_frames=8000", "eval.interval=1",
+                                 "eval.episodes=4"))
     summary = trainer.train()
     again = [trainer.evaluate() for _ in range(3)]  # however often, whenever: the same numbers
     assert all(r == (summary["eval_return"], summary["eval_return_std"]) for r in again)
@@ -179,9 +144,7 @@ def test_evaluation_is_a_function_of_the_weights(tmp_path, monkeypatch):
 
 
 def test_a_larger_budget_continues_the_annealing_without_a_jump(tmp_path):
-    cfg = load_config(CONFIGS / "ppo_cartpole.yaml", [
-        "collector.total_frames=2560", "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=run",
-        "eval.interval=0"])
+    cfg = run_config("ppo_cartpole.yaml", tmp_path, "collector.total_frames=2560", "eval.interval=0")
     trainer = Trainer(cfg)
     trainer.train()
     lr_end = trainer.update.optimizer.param_groups[0]["lr"]
@@ -234,30 +197,8 @@ def resumed_batch(trainer):
     ("ppo_pendulum.yaml", 12288, 1, ["model.exploration=gaussian", "model.continuous_distribution=tanh_normal"]),
 ])
 def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, extra, tmp_path):
-    whole, resumed = whole_and_resumed(CONFIGS / config, [f"collector.total_frames={frames}", *QUIET, *extra],
+    whole, resumed = whole_and_resumed(CONFIGS / config, [f"collector.total_frames={frames}", *RESUMABLE, *extra],
                                        tmp_path, stop_after=stop_after)
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())
     same_logs(tmp_path / "whole", tmp_path / "cut")
-
-
-def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, stop_after: int = 1):
-    """``config`` trained to the end in ``tmp_path/whole``, and again in ``tmp_path/cut`` stopped by a SIGTERM
-    in the update of batch ``stop_after`` (0-based); returns ``(whole, resumed)``, the second loaded from the
-    cut run's checkpoint and not trained yet."""
-    common = [*overrides, f"logger.run_dir={tmp_path}"]
-    whole = Trainer(load_config(config, [*common, "logger.name=whole"]))
-    whole.train()
-    cut = Trainer(load_config(config, [*common, "logger.name=cut"]))
-    original = cut.update.step
-
-    def stop(batch, index):
-        if index == stop_after:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return original(batch, index)
-
-    cut.update.step = stop
-    with pytest.raises(TrainingInterrupted):
-        cut.train()
-    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
-    return whole, resumed

@@ -5,6 +5,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from conftest import CONFIGS, install_hint
 from pg_torchrl.app.config import load_config
 from pg_torchrl.envs.reward_norm import RewardNormalization
 from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
@@ -61,7 +62,7 @@ def test_apply_to_batch_equals_the_transform_in_the_env():
 
 
 def test_equals_sb3_vecnormalize_on_the_same_stream():
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason=install_hint("stable_baselines3", "bench"))
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -93,7 +94,7 @@ def test_equals_sb3_vecnormalize_on_the_same_stream():
 def test_training_env_only_and_its_statistics_resume_exactly(tmp_path):
     common = ["env.normalize_reward=true", "collector.total_frames=1600", "logger.progress=false",
               "logger.checkpoint_interval=1", "eval.interval=1", "eval.episodes=2", f"logger.run_dir={tmp_path}"]
-    cfg = load_config("configs/a2c_pendulum.yaml", [*common, "logger.name=a"])
+    cfg = load_config(CONFIGS / "a2c_pendulum.yaml", [*common, "logger.name=a"])
     trainer = Trainer(cfg)
     assert trainer.parts.reward_norm is not None
     trainer.train()

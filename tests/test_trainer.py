@@ -3,27 +3,23 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import CONFIGS, run_config
 from pg_torchrl.app import cli
 from pg_torchrl.app.config import load_config
 from pg_torchrl.app.checkpoint import load_checkpoint, save_checkpoint
 from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 from pg_torchrl.updates import NonFiniteLossError, gradient_step
 
-ROOT = Path(__file__).parent.parent
-CONFIG = ROOT / "configs" / "reinforce_cartpole.yaml"
+CONFIG = CONFIGS / "reinforce_cartpole.yaml"
 
 
 def tiny(tmp_path, *extra):
-    return load_config(CONFIG, [
-        "collector.frames_per_batch=800", "collector.total_frames=2400", "eval.episodes=3", "eval.interval=2",
-        "logger.checkpoint_interval=1", "logger.progress=false", f"logger.run_dir={tmp_path}", "logger.name=run",
-        *extra,
-    ])
+    return run_config(CONFIG, tmp_path, "collector.frames_per_batch=800", "collector.total_frames=2400",
+                      "eval.episodes=3", "eval.interval=2", "logger.checkpoint_interval=1", *extra)
 
 
 def test_cli_train_then_evaluate(tmp_path, capsys):
@@ -235,7 +231,8 @@ def test_observation_statistics_travel_with_the_checkpoint(tmp_path):
 def test_missing_tensorboard_is_a_clear_error(tmp_path, capsys):
     try:
         import torch.utils.tensorboard  # noqa: F401
-        pytest.skip("tensorboard is installed")
+        pytest.skip("tensorboard is installed: this checks the error without it (an env without the "
+                    "tensorboard extra)")
     except ImportError:
         pass
     rc = cli.main(["train", str(CONFIG), "logger.backend=tensorboard", f"logger.run_dir={tmp_path}"])

@@ -1,12 +1,11 @@
 """TRPOLoss: the surrogate and the KL at θ_old, the behaviour policy rebuilt from stored parameters,
 and the TRPO update in the trainer."""
-from pathlib import Path
-
 import pytest
 import torch
 from torch import distributions as d
 from torchrl.collectors import Collector
 
+from conftest import CONFIGS
 from pg_torchrl.app.config import load_config
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor_critic
@@ -14,8 +13,6 @@ from pg_torchrl.objectives import ReinforceLoss, TRPOLoss
 from pg_torchrl.optim import flat_grad, trust_region_step
 from pg_torchrl.app.trainer import Trainer
 from pg_torchrl.value import NStepEstimator
-
-CONFIGS = Path(__file__).parent.parent / "configs"
 
 
 def collected(env_id, frames=96, seed=0):

@@ -1,4 +1,4 @@
-"""The tutorials run end to end on their tiny budget, so they cannot rot (STYLE.md: tutorials run in CI)."""
+"""The tutorials run end to end on their tiny budget, so they cannot rot."""
 from __future__ import annotations
 
 import os
@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT
 
 
 def run_tutorial(script: str, tmp_path: Path) -> str:

@@ -9,6 +9,7 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.objectives.value import GAE
 
+from conftest import run_config
 from pg_torchrl.data import FinishedEpisodes
 from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor, make_actor_critic
@@ -114,14 +115,12 @@ def test_gradient_step_defaults_to_the_optimizers_parameters():
 def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     """a2c.anneal_lr: the ``i``-th batch steps with lr₀ · (1 − (i + 1)·frames_per_batch / total) (SB3's
     progress_remaining after the rollout), both groups; off: constant."""
-    from pg_torchrl.app.config import load_config
     from pg_torchrl.app.trainer import Trainer
 
-    common = ["logger.backend=none", "logger.progress=false", "collector.total_frames=200", "eval.episodes=1"]
+    common = ["logger.backend=none", "collector.total_frames=200", "eval.episodes=1"]
     seen = []
     for anneal in (True, False):
-        t = Trainer(load_config("configs/a2c_cartpole.yaml", [*common, f"a2c.anneal_lr={anneal}"]),
-                    run_dir=tmp_path / str(anneal))
+        t = Trainer(run_config("a2c_cartpole.yaml", tmp_path / str(anneal), *common, f"a2c.anneal_lr={anneal}"))
         step = t.update.step
         groups = t.update.optimizer.param_groups
         t.update.step = lambda b, i, step=step, a=anneal, g=groups: (seen.append((a, [x["lr"] for x in g])),

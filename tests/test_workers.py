@@ -13,17 +13,16 @@ import psutil
 import pytest
 import torch
 
+from conftest import CONFIGS, install_hint, run_config
 from pg_torchrl.app.checkpoint import load_checkpoint
-from pg_torchrl.app.config import ConfigError, check_resume, load_config
+from pg_torchrl.app.config import ConfigError, check_resume
 from pg_torchrl.envs.reward_norm import RewardNormalization
 from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
-CONFIGS = Path(__file__).parent.parent / "configs"
-QUIET = ["logger.progress=false", "eval.episodes=3"]
 
 
 def cfg(tmp_path, config, *extra):
-    return load_config(CONFIGS / config, [f"logger.run_dir={tmp_path}", "logger.name=run", *QUIET, *extra])
+    return run_config(config, tmp_path, "eval.episodes=3", *extra)
 
 
 @pytest.mark.parametrize("override, key", [
@@ -114,7 +113,7 @@ def test_two_workers_layout_seeds_weight_sync_and_reward_normalization(tmp_path)
     assert torch.equal(state["reward_norm"]["count"], trainer.parts.reward_norm.count)
 
 
-@pytest.mark.slow
+@pytest.mark.learning
 @pytest.mark.parametrize("config, frames, threshold", [("ppo_cartpole.yaml", 20480, 200),
                                                        ("reinforce_cartpole.yaml", 40000, 200)])
 def test_two_workers_learn_cartpole(tmp_path, config, frames, threshold):
@@ -153,7 +152,8 @@ def test_reinforce_with_workers_ctrl_c_leaves_no_process_and_resumes(tmp_path):
     cmd = [sys.executable, "-m", "pg_torchrl.app.cli", "train", str(CONFIGS / "reinforce_cartpole.yaml"),
            "collector.num_workers=2", "collector.frames_per_batch=1600", "collector.total_frames=400000",
            "logger.checkpoint_interval=1",
-           "eval.interval=0", f"logger.run_dir={tmp_path}", "logger.name=run", *QUIET]
+           "eval.interval=0", f"logger.run_dir={tmp_path}", "logger.name=run", "logger.progress=false",
+           "eval.episodes=3"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env={**os.environ, "PYTHONPATH": str(Path(__file__).parent.parent)})
     try:
@@ -199,7 +199,7 @@ def test_ray_backend_local_two_workers_sync_seeds_and_shutdown(tmp_path):
     """collector.backend=ray, no address: the run starts a local Ray with two collector actors, collects through
     them (the same [W·B, T] layout, weights synced after every update, actors seeded: a second run samples the
     same actions) and shuts Ray down at the end."""
-    ray = pytest.importorskip("ray")
+    ray = pytest.importorskip("ray", reason=install_hint("ray", "ray"))
     batches = ray_run(tmp_path, "a")
     assert not ray.is_initialized()
     assert len(batches) == 4 and all(b.batch_size == torch.Size([6, 4]) for b in batches)
