@@ -31,11 +31,15 @@ FRAMES = {name: a.benchmark_frames for name, a in ALGORITHMS.items()}
 _RUN = """
 import json, sys, tempfile, torch
 torch.set_num_threads(1)
-from pg_torchrl.app.config import load_config
-try:
+try:  # the application's package since the two-layer layout
+    from pg_torchrl.app.config import load_config
     from pg_torchrl.app.trainer import Trainer
-except ImportError:  # revisions before the trainer/pipeline split
-    from pg_torchrl.pipeline import Trainer
+except ImportError:
+    from pg_torchrl.config import load_config
+    try:
+        from pg_torchrl.trainer import Trainer
+    except ImportError:  # revisions before the trainer/pipeline split
+        from pg_torchrl.pipeline import Trainer
 cfg = load_config(sys.argv[1], ["logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0",
                                 "eval.interval=0", "eval.episodes=2", f"collector.total_frames={sys.argv[2]}"])
 summary = Trainer(cfg, run_dir=tempfile.mkdtemp()).train()
