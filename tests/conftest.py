@@ -169,13 +169,20 @@ def pytest_configure(config):
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_state() -> GlobalState:
+    """The state before any test or module-scoped fixture ran (a module fixture that trains a run seeds the
+    RNGs and sets the thread count outside any test's guard)."""
+    return GlobalState()
+
+
 @pytest.fixture(autouse=True)
-def _isolated(request):
-    """Run the test in its ``tmp_path``; afterwards put back the :class:`GlobalState` it found."""
-    saved = GlobalState()
+def _isolated(request, _session_state):
+    """Run the test in its ``tmp_path``; afterwards put back the session's :class:`GlobalState`, so every test
+    starts from the same state whatever ran before it."""
     os.chdir(request.getfixturevalue("tmp_path"))
     yield
-    saved.restore()
+    _session_state.restore()
 
 
 _CACHES = {"__pycache__", ".pytest_cache", ".hypothesis"}  # the interpreter's, pytest's and hypothesis' own
