@@ -163,16 +163,16 @@ def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
     """The dotted keys whose values differ between two configs (to check that two arms of an
     experiment differ only where intended)."""
 
-    fa, fb = _flat(to_dict(a)), _flat(to_dict(b))
+    fa, fb = flat_dict(to_dict(a)), flat_dict(to_dict(b))
     return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
+def flat_dict(d: dict, prefix: str = "") -> dict:
     """A nested dict as ``{dotted key: value}``."""
     out = {}
     for key, value in d.items():
         if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
+            out.update(flat_dict(value, f"{prefix}{key}."))
         else:
             out[f"{prefix}{key}"] = value
     return out
@@ -202,7 +202,7 @@ def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     changed = [k for k in config_differences(saved, new)
                if any(k == f or (f.endswith(".") and k.startswith(f)) for f in RESUME_FIXED)]
     if changed:
-        old, now = _flat(to_dict(saved)), _flat(to_dict(new))
+        old, now = flat_dict(to_dict(saved)), flat_dict(to_dict(new))
         what = ", ".join(f"{k} ({old.get(k)!r} in the checkpoint, {now.get(k)!r} asked)" for k in changed)
         raise ConfigError(f"resume cannot change {what}; start a new run with pg-torchrl train instead")
     if new.collector.total_frames < frames:

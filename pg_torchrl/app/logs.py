@@ -41,7 +41,7 @@ def make_logger(cfg, run_dir: Path):
     except ImportError:
         raise ImportError(f"logger.backend={backend} needs the {extra} package: "
                           f"pip install -c constraints.txt -e '.[{extra}]' (or use logger.backend=csv)") from None
-    from pg_torchrl.app.config import to_dict
+    from pg_torchrl.app.config import flat_dict, to_dict
 
     if backend == "wandb":
         import uuid
@@ -59,7 +59,8 @@ def make_logger(cfg, run_dir: Path):
         uri = cfg.logger.tracking_uri or f"sqlite:///{(run_dir / 'mlflow.db').resolve()}"
         logger = MLFlowLogger(exp_name=cfg.logger.project, tracking_uri=uri, tags={"run_dir": str(run_dir)},
                               artifact_location=(run_dir / "mlartifacts").resolve().as_uri())
-    logger.log_hparams(_flat(to_dict(cfg)))
+    logger.log_hparams({k: v if isinstance(v, (int, float, str, bool)) else str(v)
+                        for k, v in flat_dict(to_dict(cfg)).items()})
     return logger
 
 
@@ -72,16 +73,6 @@ def close(logger) -> None:
         import mlflow
 
         mlflow.end_run()
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict) and value:
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value if isinstance(value, (int, float, str, bool)) else str(value)
-    return out
 
 
 def log_scalars(logger, scalars: dict[str, float], step: int) -> None:

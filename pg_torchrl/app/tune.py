@@ -129,7 +129,7 @@ def tune(config: str | Path, overrides: list[str] | tuple[str, ...] = (), *, tri
     """Run (or continue) the study to ``trials`` trials; returns where it went and the best value."""
     import multiprocessing
 
-    from pg_torchrl.app.config import load_config, to_dict
+    from pg_torchrl.app.config import flat_dict, load_config, to_dict
 
     try:
         import optuna  # noqa: F401
@@ -142,7 +142,7 @@ def tune(config: str | Path, overrides: list[str] | tuple[str, ...] = (), *, tri
     if space is None and not space_path.is_file():
         raise ConfigError(f"no default search space for algorithm {base.algorithm!r} ({space_path}): pass --space")
     spec = load_space(space_path)
-    known = set(_flat(to_dict(base)))
+    known = set(flat_dict(to_dict(base)))
     for key in spec:
         if key not in known:
             raise ConfigError(f"{space_path}: {key!r} is not a config key")
@@ -285,13 +285,3 @@ def _write_table(study, path: Path) -> Path:
         f.write(text.getvalue().encode())
 
     return atomic_write(path, write)
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict) and value:
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
