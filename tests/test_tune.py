@@ -39,14 +39,14 @@ def test_a_study_prunes_resumes_and_writes_a_config_that_trains(tmp_path):
     rows = _rows(again.table)
     assert [int(r["number"]) for r in rows] == list(range(6)) and again.trials == 6
     assert {r["state"] for r in rows} <= {"COMPLETE", "PRUNED"} and any(r["state"] == "PRUNED" for r in rows)
-    assert all(0.95 <= 1 - float(r["estimator.gamma"]) or r["estimator.gamma"] for r in rows)
+    assert all(0.95 <= float(r["estimator.gamma"]) <= 0.99 for r in rows)  # the table shows γ = 1 − x
     assert (tmp_path / "study" / "trials" / "trial_0005").is_dir()
     # best.yaml is the best trial's config: pg-torchrl train takes it
     cfg = load_config(again.best_config, ["collector.total_frames=256", "eval.interval=0", "eval.episodes=2",
                                           f"logger.run_dir={tmp_path}", "logger.name=best", "logger.backend=none"])
     best = max((r for r in rows if r["state"] == "COMPLETE"), key=lambda r: float(r["value"]))
     assert cfg.optim.lr == pytest.approx(float(best["optim.lr"]))
-    assert 1 - cfg.estimator.gamma == pytest.approx(float(best["estimator.gamma"]))
+    assert cfg.estimator.gamma == pytest.approx(float(best["estimator.gamma"]))
     assert Trainer(cfg).train()["frames"] == 256
 
 

@@ -223,7 +223,7 @@ class _Job:
         sampled = suggest(trial, self.space)
         trial.set_user_attr("overrides", sampled)
         cfg = load_config(self.config, [*self.overrides, *sampled, f"logger.run_dir={self.directory / 'trials'}",
-                                        f"logger.name=trial_{trial.number:04d}", "logger.progress=false",
+                                        f"logger.name=trial_{trial.number:04d}", "logger.progress=false", "logger.print_every=0",
                                         "logger.overwrite=true"])
         summary = _pruned_trainer(trial)(cfg).train()
         print(f"trial {trial.number}: return {summary['eval_return']:.2f} ({' '.join(sampled)})", flush=True)
@@ -281,7 +281,7 @@ def _write_table(study, path: Path) -> Path:
         for t in study.trials:
             value = "" if t.value is None or (isinstance(t.value, float) and math.isnan(t.value)) else f"{t.value:.4f}"
             w.writerow([t.number, t.state.name, value, t.last_step if t.last_step is not None else "",
-                        *[t.params.get(k, "") for k in keys]])
+                        *[t.user_attrs.get(k, t.params.get(k, "")) for k in keys]])  # one_minus: 1 − x
         f.write(text.getvalue().encode())
 
     return atomic_write(path, write)
