@@ -19,10 +19,11 @@ ALLOWED = [
     ("updates", ("updates", "objectives", "value", "optim", "data", "_defaults", "_checks")),
     ("models", ("_checks",)),
     ("data", ("_checks",)),
-    ("envs", ("envs", "value.functional", "_checks")),
+    ("envs", ("envs", "value.functional", "_checks", "_env_ids")),
     ("testing", ("testing",)),
     ("_defaults", ()),
     ("_checks", ()),
+    ("_env_ids", ()),
     ("app", None),  # the application reads the whole library
     ("", ()),  # pg_torchrl/__init__.py: lazy re-exports only, through importlib
 ]

@@ -51,13 +51,16 @@ def test_help_and_usage_errors_answer_without_torch(args, code, says):
     ("collector:\n  total_frames: 1.5e-3\n", None, "collector.total_frames=0.0015: expected an integer"),
     ("env: {id: CartPole-v1\n", None, "cannot parse YAML"),
     ("algorithm: dqn\n", None, "algorithm='dqn'"),
+    ("algorithm: ppo\n", "env.id=CartPol-v1", "unknown gymnasium env id 'CartPol-v1'; did you mean"),  # gymnasium alone
+    ("algorithm: ppo\n", "env.id=no_such_module_here:Corridor-v0", "its module 'no_such_module_here' does not import"),
 ])
 def test_schema_errors_answer_without_torch(tmp_path, content, override, says):
     path = tmp_path / "c.yaml"
     path.write_text(content)
     for command in ("train", "config"):
         rc, out, imported = run_cli(command, str(path), *([override] if override else []))
-        assert (rc, imported) == (2, []), out
+        gymnasium = override is not None and override.startswith("env.id")  # the env check: gymnasium (numpy) only
+        assert rc == 2 and set(imported) <= ({"numpy"} if gymnasium else set()), (out, imported)
         assert out.startswith("error: ") and says in out and len(out.strip().splitlines()) == 1, out
 
 

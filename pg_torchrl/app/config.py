@@ -94,6 +94,14 @@ def parse_config(path: str | Path | None = None, overrides: list[str] | tuple[st
         cfg = _merge(cfg, dotlist, "override")
     if cfg.algorithm not in ALGORITHMS:
         raise ConfigError(f"algorithm={cfg.algorithm!r}: expected one of {tuple(ALGORITHMS)}")
+    backend = None if OmegaConf.is_missing(cfg.env, "backend") else cfg.env.backend  # unset: make_env's default
+    if cfg.env.id is not None and backend != "envpool":  # gymnasium alone: before torch is imported
+        from pg_torchrl._env_ids import check_env_id
+
+        try:
+            check_env_id(cfg.env.id)
+        except ValueError as err:
+            raise ConfigError(f"env.id: {err}") from None
     return cfg
 
 

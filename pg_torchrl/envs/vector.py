@@ -15,7 +15,6 @@ inside its step on the same numpy arrays (:mod:`~pg_torchrl.envs.fused`), so its
 """
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Sequence
 
@@ -28,6 +27,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
 from pg_torchrl._checks import check_bool, check_int
+from pg_torchrl._env_ids import check_env_id
 from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
 from pg_torchrl.envs.fused import StepArrays, changes_observation, check_finite, numpy_step
 from pg_torchrl.envs.state import load_envs, save_envs
@@ -38,23 +38,6 @@ __all__ = ["VectorGymEnv", "make_vector_env", "check_env_id", "CLIP_ACTIONS"]
 # actions reach the env clipped to its box. A sample outside the box (an unsquashed Normal's) is then never
 # charged an action cost the env could not apply; a TanhNormal's samples are inside it anyway.
 CLIP_ACTIONS = True
-
-
-def check_env_id(env_id: str) -> None:
-    """Raise a ValueError naming ``env_id`` if gymnasium does not know it. gymnasium's ``module:EnvId`` form
-    imports ``module`` first (where the user's env registers itself), as ``gymnasium.make`` does."""
-    module, _, name = env_id.rpartition(":")
-    if module:
-        try:
-            importlib.import_module(module)
-        except Exception as err:  # the user's module: any error of its own, named
-            raise ValueError(f"env id {env_id!r}: its module {module!r} does not import "
-                             f"({type(err).__name__}: {err})") from None
-    if name not in gym.registry:
-        close = [k for k in gym.registry if k.split("-")[0].lower() == name.split("-")[0].lower()]
-        hint = f"; did you mean one of {close}?" if close else ""
-        where = f" (module {module!r} imported, but it registers no such id)" if module else ""
-        raise ValueError(f"unknown gymnasium env id {env_id!r}{where}{hint}")
 
 
 def make_vector_env(env_id: str, num_envs: int, **kwargs) -> gym.vector.VectorEnv:
