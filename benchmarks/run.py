@@ -5,9 +5,10 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
     python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (~100 min on 2 cores);
                                                       # rewrites docs/benchmarks.md's table and its curves
     python -m benchmarks.run --suite full --cells ppo/CartPole-v1 a2c/MountainCar-v0 --seeds 0 1
-    python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO, A2C × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
+    python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
                                                       # extra), 3 seeds, RL Zoo's 1M budgets; ours and the peer side by
-                                                      # side, one core each
+                                                      # side, one core each; each run saves every 100k steps and
+                                                      # --resume continues it (the A2C cells: --cells a2c/Hopper-v5 ...)
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
@@ -39,6 +40,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import signal
 import statistics
 import subprocess
@@ -58,6 +60,7 @@ ROOT = Path(__file__).resolve().parents[1]
 THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0}
 # MuJoCo: our own picks, a gait that gets somewhere (no published source; the final return is the measure there)
 THRESHOLDS.update({"Hopper-v5": 1000.0, "HalfCheetah-v5": 1500.0, "Walker2d-v5": 1000.0})
+SAVE_EVERY = 100_000  # env steps between the saves of a run that has its own directory (ours and SB3's)
 
 
 @dataclass(frozen=True)
@@ -159,7 +162,8 @@ def settings_mismatch(cell: Cell) -> dict:
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS if "full" in c.frames], seeds=[0, 1, 2]),
-    "mujoco": dict(cells=[c.name for c in CELLS if "mujoco" in c.frames], seeds=[0, 1, 2]),  # the mujoco extra
+    # the mujoco extra; PPO and TRPO (the A2C cells run with --cells a2c/Hopper-v5 ...)
+    "mujoco": dict(cells=[c.name for c in CELLS if "mujoco" in c.frames and c.algorithm != "a2c"], seeds=[0, 1, 2]),
 }
 # RL Zoo's published scores (rl-baselines3-zoo @ 22e3ff2, benchmark.md, last changed in 61a0d13: one trained agent
 # per row, its deterministic policy over ~150k steps): (mean, std over episodes, the env version it was trained on)
@@ -189,36 +193,57 @@ class Result:
     final_std: float
     peak_rss_mb: float
     curve: list = field(default_factory=list)  # [(env steps, mean eval return)]
+    resumed_at: list = field(default_factory=list)  # env steps at which the run was continued from its save
 
 
 def _first(curve, threshold):
     return next(((s, t) for s, m, t in curve if m >= threshold), (None, None))
 
 
-def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = ()) -> Result:
-    """Our config of ``cell`` (with ``overrides``, e.g. an ablation's) for ``frames`` steps at ``seed``."""
+def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = (), run_dir: str | None = None) -> Result:
+    """Our config of ``cell`` (with ``overrides``, e.g. an ablation's) for ``frames`` steps at ``seed``.
+    ``run_dir``: the run's own directory, checkpointed every ~``SAVE_EVERY`` steps; a checkpoint already there
+    is resumed (exactly: the trainer's resume), so a killed suite continues its long runs with ``--resume``."""
     from pg_torchrl.app.config import load_config
-    from pg_torchrl.app.trainer import Trainer
+    from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
-    path = ROOT / "configs" / cell.config
-    fpb = load_config(path, list(overrides)).collector.frames_per_batch
-    cfg = load_config(path, [
-        *overrides, "logger.backend=none", "logger.progress=false", "logger.checkpoint_interval=0",
-        "eval.episodes=10", f"collector.total_frames={frames}", f"seed={seed}", f"eval.interval={cell.eval_every // fpb}"])
-    trainer = Trainer(cfg, run_dir=tempfile.mkdtemp())
+    resumed_at = []
+    if run_dir is not None and (Path(run_dir) / "checkpoint.pt").is_file():
+        trainer, state = trainer_from_checkpoint(run_dir, resume=True)
+        resumed_at = [*json.loads((Path(run_dir) / "resumed_at.json").read_text() or "[]"), state["frames"]] \
+            if (Path(run_dir) / "resumed_at.json").is_file() else [state["frames"]]
+        atomic_write(Path(run_dir) / "resumed_at.json", lambda f: f.write(json.dumps(resumed_at).encode()))
+        print(f"resuming {cell.name} seed {seed} at {state['frames']} frames from {run_dir}", file=sys.stderr,
+              flush=True)
+        cfg = trainer.cfg
+    else:
+        path = ROOT / "configs" / cell.config
+        fpb = load_config(path, list(overrides)).collector.frames_per_batch
+        every = max(1, round(SAVE_EVERY / fpb)) if run_dir is not None else 0
+        cfg = load_config(path, [
+            *overrides, "logger.backend=none", "logger.progress=false", f"logger.checkpoint_interval={every}",
+            "eval.episodes=10", f"collector.total_frames={frames}", f"seed={seed}",
+            f"eval.interval={cell.eval_every // fpb}"])
+        trainer = Trainer(cfg, run_dir=run_dir or tempfile.mkdtemp())
     s = trainer.train()
     h = trainer.history
-    train_seconds = s["frames"] / s["fps"]
+    # the whole run's training time and its updates' share, across resumes (evaluations excluded)
+    train_seconds, update_seconds = trainer.seconds, trainer.update_seconds
     batches = s["frames"] / cfg.collector.frames_per_batch
     curve = [(f, r, t) for f, r, t in zip(h.eval_frames, h.eval_return, h.eval_seconds)]
     steps, secs = _first(curve, THRESHOLDS[cell.env_id])
     env_impl = "CartPoleVectorEnv (numpy)" if cell.env_id == "CartPole-v1" else "SyncVectorEnv"
-    return Result(cell.name, "pg_torchrl", env_impl, seed, s["frames"], s["fps"],
-                  s["frames"] / max(train_seconds - s["update_seconds"], 1e-9), 1e3 * s["update_seconds"] / batches,
-                  steps, secs, s["eval_return"], s["eval_return_std"], _peak_mb(), [c[:2] for c in curve])
+    return Result(cell.name, "pg_torchrl", env_impl, seed, s["frames"], s["frames"] / train_seconds,
+                  s["frames"] / max(train_seconds - update_seconds, 1e-9), 1e3 * update_seconds / batches,
+                  steps, secs, s["eval_return"], s["eval_return_std"], _peak_mb(), [c[:2] for c in curve],
+                  resumed_at)
 
 
-def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
+def run_sb3(cell: Cell, frames: int, seed: int, run_dir: str | None = None) -> Result:
+    """The peer at RL Zoo's settings. ``run_dir``: saved every ~``SAVE_EVERY`` steps (after an update: the
+    model, its VecNormalize, the clock and the curve) and continued from there when it holds a save. SB3 saves
+    no env state, so a continued run restarts its envs' episodes (and is not identical to an uninterrupted
+    one); its schedules continue from its step count."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
@@ -233,29 +258,49 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
         if isinstance(value, dict) and "linear" in value:
             kwargs[key] = (lambda start: (lambda remaining: remaining * start))(value["linear"])
     Algo = load(ALGORITHMS[cell.algorithm].peer.cls)  # the algorithm's declared peer
-    env = make_vec_env(cell.env_id, n_envs=n_envs, seed=seed)
+    saved = Path(run_dir) if run_dir is not None else None
+    state = _sb3_saved(saved)
+    env = make_vec_env(cell.env_id, n_envs=n_envs, seed=seed if state is None else seed + state["num_timesteps"])
     eval_env = make_vec_env(cell.env_id, n_envs=1, seed=seed + 10_000)
     if normalize:  # RL Zoo passes the algorithm's γ to VecNormalize's return (exp_manager.py)
-        env = VecNormalize(env, gamma=kwargs.get("gamma", 0.99))
+        env = (VecNormalize(env, gamma=kwargs.get("gamma", 0.99)) if state is None
+               else VecNormalize.load(str(saved / "vecnormalize.pkl"), env))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
-    model = Algo("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+    if state is None:
+        model = Algo("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+    else:  # the schedules are the cell's functions again (not unpickled code)
+        custom = {k: kwargs[k] for k in ("learning_rate", "clip_range") if k in kwargs}
+        model = Algo.load(str(saved / "model.zip"), env=env, device="cpu", custom_objects=custom)
+        model.set_random_seed(seed + model.num_timesteps)
+        print(f"resuming {cell.name} {Algo.__name__} seed {seed} at {model.num_timesteps} steps from {saved}",
+              file=sys.stderr, flush=True)
 
     class Clock(BaseCallback):
-        """Evaluations every ``eval_every`` steps with their time kept out; collection time per rollout."""
+        """Evaluations every ``eval_every`` steps and saves with their time kept out; collection time per
+        rollout; what a continued run needs of them in ``clock.json``."""
 
-        def __init__(self):
+        def __init__(self, state: dict | None):
             super().__init__()
-            self.curve, self.eval_time, self.collect_time, self.next = [], 0.0, 0.0, cell.eval_every
+            state = state or {}
+            self.curve = [tuple(c) for c in state.get("curve", [])]
+            self.before = state.get("seconds", 0.0)  # training seconds of the run's earlier parts
+            self.collect_time = state.get("collect_time", 0.0)
+            self.next = state.get("next_eval", cell.eval_every)
+            self.next_save = state.get("next_save", SAVE_EVERY)
+            self.excluded = 0.0  # evaluations and saves, this part
+            self.resumed_at = [*state.get("resumed_at", []), state["num_timesteps"]] if state else []
 
         def _on_training_start(self):
             self.start = time.perf_counter()
 
-        def _on_rollout_start(self):
-            self.rollout_start, self.eval_at_rollout_start = time.perf_counter(), self.eval_time
+        def _on_rollout_start(self):  # after the previous rollout's update: a consistent point to save
+            if saved is not None and self.model.num_timesteps >= self.next_save:
+                self.save()
+            self.rollout_start, self.excluded_at_rollout_start = time.perf_counter(), self.excluded
 
         def _on_rollout_end(self):
-            evals = self.eval_time - self.eval_at_rollout_start
-            self.collect_time += time.perf_counter() - self.rollout_start - evals
+            excluded = self.excluded - self.excluded_at_rollout_start
+            self.collect_time += time.perf_counter() - self.rollout_start - excluded
 
         def _on_step(self):
             if self.num_timesteps >= self.next:
@@ -264,19 +309,35 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
             return True
 
         def clock(self):
-            return time.perf_counter() - self.start - self.eval_time
+            return self.before + time.perf_counter() - self.start - self.excluded
 
         def evaluate(self):
             t = time.perf_counter()
             if normalize:
                 eval_env.obs_rms = env.obs_rms
             mean, std = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
-            self.eval_time += time.perf_counter() - t
+            self.excluded += time.perf_counter() - t
             self.last_std = float(std)
             return float(mean)
 
-    cb = Clock()
-    model.learn(total_timesteps=frames, callback=cb)
+        def save(self):
+            t = time.perf_counter()
+            while self.next_save <= self.model.num_timesteps:
+                self.next_save += SAVE_EVERY
+            record = {"num_timesteps": self.model.num_timesteps, "curve": self.curve, "seconds": self.clock(),
+                      "collect_time": self.collect_time, "next_eval": self.next, "next_save": self.next_save,
+                      "resumed_at": self.resumed_at}
+            model.save(str(saved / "model.tmp.zip"))
+            os.replace(saved / "model.tmp.zip", saved / "model.zip")
+            if normalize:
+                env.save(str(saved / "vecnormalize.tmp.pkl"))
+                os.replace(saved / "vecnormalize.tmp.pkl", saved / "vecnormalize.pkl")
+            # written last: a save killed halfway leaves a clock.json that does not match model.zip
+            atomic_write(saved / "clock.json", lambda f: f.write(json.dumps(record).encode()))
+            self.excluded += time.perf_counter() - t
+
+    cb = Clock(state)
+    model.learn(total_timesteps=frames - model.num_timesteps, callback=cb, reset_num_timesteps=state is None)
     frames = model.num_timesteps  # SB3 finishes its last rollout (the cells' budgets are whole rollouts)
     seconds = cb.clock()
     final = cb.evaluate()
@@ -285,7 +346,19 @@ def run_sb3(cell: Cell, frames: int, seed: int) -> Result:
     env_impl = "DummyVecEnv" + (" + VecNormalize" if normalize else "")
     return Result(cell.name, implementation(cell, "sb3"), env_impl, seed, frames, frames / seconds,
                   frames / max(cb.collect_time, 1e-9), 1e3 * (seconds - cb.collect_time) / n_updates,
-                  steps, secs, final, cb.last_std, _peak_mb(), [c[:2] for c in cb.curve])
+                  steps, secs, final, cb.last_std, _peak_mb(), [c[:2] for c in cb.curve], cb.resumed_at)
+
+
+def _sb3_saved(saved: Path | None) -> dict | None:
+    """The clock state of a complete SB3 save in ``saved`` (None: none there, or one killed halfway)."""
+    if saved is None or not (saved / "clock.json").is_file() or not (saved / "model.zip").is_file():
+        return None
+    import zipfile
+
+    state = json.loads((saved / "clock.json").read_text())
+    with zipfile.ZipFile(saved / "model.zip") as z:
+        data = json.loads(z.read("data"))
+    return state if data.get("num_timesteps") == state["num_timesteps"] else None
 
 
 def run_torchrl_native(cell: Cell, frames: int, seed: int) -> Result:
@@ -318,7 +391,10 @@ def _job(spec: str) -> None:
         os.sched_setaffinity(0, {job["cpu"]})
     torch.set_num_threads(1)
     cell = next(c for c in CELLS if c.name == job["cell"])
-    result = RUNNERS[job["runner"]](cell, job["frames"], job["seed"])
+    global SAVE_EVERY
+    SAVE_EVERY = job.get("save_every") or SAVE_EVERY
+    kwargs = {"run_dir": job["run_dir"]} if job.get("run_dir") and job["runner"] != "torchrl_native" else {}
+    result = RUNNERS[job["runner"]](cell, job["frames"], job["seed"], **kwargs)
     print("RESULT " + json.dumps(asdict(result)), flush=True)
 
 
@@ -329,10 +405,12 @@ def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
     return result
 
 
-def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, *, jobs: int) -> list:
+def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, *, jobs: int,
+                        run_dirs: list[Path] | None = None, save_every: int | None = None) -> list:
     """Run ``runners`` on (cell, seed), ``jobs`` subprocesses at a time, each pinned to its own core when
-    ``jobs > 1`` (``os.sched_setaffinity`` in the child, 1 torch thread, 1 BLAS thread). Returns a Result or
-    a RuntimeError per runner, in order."""
+    ``jobs > 1`` (``os.sched_setaffinity`` in the child, 1 torch thread, 1 BLAS thread); ``run_dirs``: one
+    directory per runner where it saves as it goes and continues from. Returns a Result or a RuntimeError per
+    runner, in order."""
     cpus = sorted(os.sched_getaffinity(0))
     if jobs > len(cpus):
         raise SystemExit(f"--jobs {jobs}: only {len(cpus)} CPU(s) available to this process")
@@ -341,8 +419,12 @@ def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, 
     for start in range(0, len(runners), jobs):
         procs = []
         for k, runner in enumerate(runners[start:start + jobs]):
+            run_dir = run_dirs[start + k] if run_dirs is not None else None
+            if run_dir is not None:
+                run_dir.mkdir(parents=True, exist_ok=True)
             spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed,
-                               "cpu": cpus[k] if jobs > 1 else None})
+                               "cpu": cpus[k] if jobs > 1 else None, "run_dir": str(run_dir) if run_dir else None,
+                               "save_every": save_every})
             procs.append((runner, subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT,
                                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                                    env=env)))
@@ -503,6 +585,8 @@ def main(argv=None):
                         help="keep the runs already saved in the JSON file and run only the missing ones")
     parser.add_argument("--jobs", type=int, default=1, choices=[1, 2],
                         help="2: ours and the peer of the same (cell, seed) side by side, one core each")
+    parser.add_argument("--save-every", type=int, default=None, metavar="STEPS",
+                        help=f"env steps between a run's saves into runs/benchmarks/<suite>_runs/ (default {SAVE_EVERY:,})")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     # SIGTERM unwinds like Ctrl-C: the running subprocesses are killed, the saved runs stay for --resume
@@ -535,6 +619,7 @@ def main(argv=None):
         args.update_doc = args.update_doc or ROOT / "docs" / "benchmarks.md"
         args.plots = args.plots or ROOT / "docs" / "figures" / "benchmarks"
     out_json.parent.mkdir(parents=True, exist_ok=True)
+    runs_root = out_json.parent / f"{out_json.stem}_runs"
     results: list[Result] = []
     if args.resume and out_json.exists():
         results = [Result(**r) for r in json.loads(out_json.read_text())]
@@ -549,7 +634,16 @@ def main(argv=None):
             frames = args.frames or cell.frames[args.suite]
             todo = [runner for runner in runners  # interleaved within each seed (side by side with --jobs 2)
                     if (cell.name, implementation(cell, runner), seed, frames) not in done]
-            for r in _spawn_side_by_side(cell, todo, frames, seed, jobs=args.jobs) if todo else ():
+            # each run saves into its own directory as it goes; --resume continues a run killed halfway
+            run_dirs = [runs_root / cell.name.replace("/", "_") / f"{runner}_s{seed}_{frames}" for runner in todo]
+            for run_dir, runner in zip(run_dirs, todo):
+                if not args.resume:
+                    shutil.rmtree(run_dir, ignore_errors=True)
+                elif (run_dir / "checkpoint.pt").is_file() or (run_dir / "clock.json").is_file():
+                    print(f"continuing {cell.name} {implementation(cell, runner)} seed {seed} from its save in "
+                          f"{run_dir}", flush=True)
+            for r in _spawn_side_by_side(cell, todo, frames, seed, jobs=args.jobs, run_dirs=run_dirs,
+                                         save_every=args.save_every) if todo else ():
                 if isinstance(r, RuntimeError):  # keep going; the run stays missing for --resume
                     failures.append(str(r))
                     print(f"FAILED: {r}", file=sys.stderr, flush=True)

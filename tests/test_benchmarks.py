@@ -228,3 +228,36 @@ def test_scaling_plan_and_table():
     assert "median of 3 rounds" in table
     assert "| 8 | 4,000 | 2,000 | 2.00× |" in table
     assert json.loads(scaling._key({"a": 1}, 2)) == {"a": 1, "round": 2}
+
+
+def test_resume_continues_a_run_killed_halfway_from_its_own_save(tmp_path):
+    """A long run saves into its own directory; a harness stopped mid-run and started again with --resume
+    continues that run from its save, and (ours: the trainer's exact resume) ends where an uninterrupted run
+    ends."""
+    import signal
+    import time
+
+    args = ["--suite", "quick", "--cells", "reinforce/CartPole-v1", "--frames", "24000", "--save-every", "8000"]
+    out = tmp_path / "killed.json"
+    save = tmp_path / "killed_runs" / "reinforce_CartPole-v1" / "pg_torchrl_s0_24000" / "checkpoint.pt"
+    first = subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--json", str(out), *args], cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not save.is_file() and first.poll() is None and time.time() < deadline:
+        time.sleep(0.2)
+    first.send_signal(signal.SIGTERM)
+    first.wait(timeout=60)
+    assert save.is_file() and not out.exists(), "the run should have been stopped after its first save"
+    stdout, (resumed,) = _harness_at(out, *args, "--resume")
+    assert "continuing reinforce/CartPole-v1 pg_torchrl seed 0 from its save" in stdout
+    _, (whole,) = _harness_at(tmp_path / "whole.json", *args)
+    assert resumed["frames"] == whole["frames"] == 24000 and whole["resumed_at"] == []
+    assert len(resumed["resumed_at"]) == 1 and 0 < resumed["resumed_at"][0] < 24000  # continued, not rerun
+    assert resumed["curve"] == whole["curve"] and resumed["final_mean"] == whole["final_mean"]
+
+
+def _harness_at(out, *args):
+    cmd = [sys.executable, "-m", "benchmarks.run", "--json", str(out), "--plots", str(out.parent / "plots"), *args]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout, json.loads(out.read_text())

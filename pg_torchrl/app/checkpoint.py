@@ -120,6 +120,7 @@ def run_state(trainer) -> dict:
         "iteration": t.iteration,
         "frames": t.frames,
         "seconds": t.seconds,
+        "update_seconds": t.update_seconds,
         "history": dict(t.history.__dict__),
         "rng": GlobalRNGState().state_dict(),
         "env": env.run_state() if env is not None and t.frames else None,
@@ -155,6 +156,7 @@ def restore_run(trainer, state: dict, *, weights_only: bool = False) -> None:
         parts.reward_norm.load_state_dict(state["reward_norm"])
     t.iteration, t.frames = state["iteration"], state["frames"]
     t.seconds = state.get("seconds", math.nan)  # NaN: a checkpoint from before training time was kept
+    t.update_seconds = state.get("update_seconds", math.nan)
     t.history = History(**state["history"])
     missing = len(t.history.eval_return) - len(t.history.eval_seconds)
     t.history.eval_seconds = [math.nan] * missing + t.history.eval_seconds

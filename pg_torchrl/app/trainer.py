@@ -101,6 +101,7 @@ class Trainer:
         self.history = History()
         self.iteration = self.frames = 0
         self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
+        self.update_seconds = 0.0  # the updates' share of it (estimator, loss, optimizer), across resumes
         self.last_checkpoint: tuple[int, Path] | None = None  # (frames, path) of the newest checkpoint on disk
         self.env_restored = False  # a checkpoint's env state is armed for the collector's first reset
 
@@ -216,6 +217,7 @@ def _run(t: Trainer) -> dict:
                 t.iteration, t.frames = t.iteration + 1, t.frames + n
                 now = time.perf_counter()
                 update_seconds += now - t_update
+                t.update_seconds += now - t_update
                 run_seconds += now - tick
                 t.seconds += now - tick
                 fps = (t.frames - start_frames) / run_seconds
