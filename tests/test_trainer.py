@@ -289,3 +289,30 @@ def test_history_first_reach_and_finite_curve():
     assert h.first_reach(475) == 20 and h.first_reach(501) is None
     xs, ys = finite_curve([30, 10, 20, 20], [3.0, float("nan"), 1.0, 2.0])
     assert xs.tolist() == [20, 30] and ys.tolist() == [2.0, 3.0]
+
+
+def test_optim_compile_compiles_the_update_and_prints_the_first_updates_time(tmp_path, monkeypatch, capsys):
+    """``optim.compile: true`` hands the update to torch.compile (here a counting backend that runs the graphs
+    eagerly: inductor's C++ build takes a minute) and prints the first update's time and the code cache."""
+    import functools
+    import os
+
+    from torch._dynamo.testing import CompileCounter
+
+    counter = CompileCounter()
+    monkeypatch.setattr(torch, "compile", functools.partial(torch.compile, backend=counter))
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", "unset by the test")  # restored (to absent) afterwards
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    cfg = run_config("ppo_cartpole.yaml", tmp_path, "optim.compile=true", "collector.total_frames=768",
+                     "eval.episodes=2")
+    torch._dynamo.reset()
+    try:
+        summary = Trainer(cfg).train()
+    finally:
+        torch._dynamo.reset()
+    cache = str(tmp_path / "cache" / "pg_torchrl" / "torchinductor")
+    out = capsys.readouterr().out
+    assert out.count("optim.compile: the first update took") == 1 and f"cached in {cache})" in out
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == cache
+    assert counter.frame_count == 2 and math.isfinite(summary["eval_return"])  # with / without diagnostics

@@ -131,3 +131,92 @@ def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     assert [round(lrs[0] / lr0, 6) for lrs in annealed] == [0.8, 0.6, 0.4, 0.2, 0.0]
     assert all(lrs[0] == lrs[1] for lrs in annealed)
     assert all(lrs == [lr0, lr0] for a, lrs in seen if not a)
+
+
+def _compiled_pair(make_update, data, schedule_step):
+    """Run ``make_update``'s rule eagerly and compiled (a counting backend that runs the graphs eagerly) from
+    the same networks on the same batches; returns both runs' logs and the counter."""
+    from torch._dynamo.testing import CompileCounter
+
+    out = []
+    counter = CompileCounter()
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        update = make_update()
+        if compiled:
+            torch._dynamo.reset()
+            update.compile(backend=counter)
+        runs = []
+        for i, b in enumerate(data):
+            schedule_step(update, i)
+            torch.manual_seed(i)
+            runs.append(update(b.clone()))
+        out.append(runs)
+    torch._dynamo.reset()
+    return out[0], out[1], counter
+
+
+def test_a_compiled_ppo_update_matches_the_eager_one_and_its_schedules_recompile_nothing():
+    env = make_env("CartPole-v1", 4, seed=0)
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(env)
+    data = batches(3, actor)
+    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+
+    def make():
+        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+        return ppo(actor, critic, clip_epsilon=lambda i: 0.2 * (1 - i / 3))  # ε annealed: a new value per batch
+
+    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    for e, c in zip(eager, compiled):
+        assert e.keys() == c.keys()
+        for k in e:
+            assert c[k] == pytest.approx(e[k], rel=1e-5, abs=1e-6), k
+    assert [round(r["ppo/clip_epsilon"], 4) for r in compiled] == [0.2, 0.1333, 0.0667]
+    assert counter.frame_count == 2  # one graph with the diagnostics, one without; none per ε
+
+
+@pytest.mark.slow  # three graphs traced: ~25 s on 2 cores (ε's test covers the same mechanism in the default suite)
+def test_a_compiled_kl_penalty_update_does_not_recompile_when_beta_adapts():
+    from pg_torchrl.objectives import KLPenaltyLoss
+    from pg_torchrl.updates import KLPenaltyUpdate
+
+    env = make_env("CartPole-v1", 4, seed=0)
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(env)
+    data = batches(3, actor)
+    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+
+    def make():
+        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+        loss = KLPenaltyLoss(actor, critic, beta=1.0)
+        loss.make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
+        return KLPenaltyUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), epochs=2, num_minibatches=4,
+                               target_kl=1e-6)  # d ≫ target: β doubles after every batch
+
+    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    assert [r["kl_penalty/beta"] for r in compiled] == [r["kl_penalty/beta"] for r in eager] == [2.0, 4.0, 8.0]
+    for e, c in zip(eager, compiled):
+        assert c["train/loss_objective"] == pytest.approx(e["train/loss_objective"], rel=1e-5, abs=1e-6)
+    # the minibatch graphs with and without diagnostics, and the whole batch's KL: none per β
+    assert counter.frame_count == 3
+
+
+def test_a_compiled_trpo_update_compiles_the_critic_fit_only_and_matches_the_eager_one():
+    env = make_env("CartPole-v1", 4, seed=0)
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(env)
+    data = batches(2, actor)
+    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+
+    def make():
+        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+        loss = TRPOLoss(actor, critic).make_value_estimator(
+            GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
+        return TRPOUpdate(loss, torch.optim.Adam(critic.parameters(), lr=1e-3), epochs=2, num_minibatches=2)
+
+    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    for e, c in zip(eager, compiled):
+        for k in ("trpo/kl", "trpo/improvement", "train/loss_critic"):
+            assert c[k] == pytest.approx(e[k], rel=1e-5, abs=1e-6), k
+    assert counter.frame_count == 1  # critic_loss; the trust-region step (a double backward) stays eager

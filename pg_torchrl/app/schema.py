@@ -121,6 +121,9 @@ class OptimConfig:
     max_grad_norm: Optional[float] = from_update()  # gradient clipping by global norm (null: off)
     epochs: int = from_update()  # passes over each batch (TRPO: the critic's)
     num_minibatches: int = from_update()  # minibatches per pass (through the ReplayBuffer when > 1)
+    # torch.compile the loss and its backward (TRPO: the critic's); the first update's time (compiling) is
+    # printed; compiled code is cached under $XDG_CACHE_HOME/pg_torchrl (or TORCHINDUCTOR_CACHE_DIR)
+    compile: bool = False
 
 
 @dataclass

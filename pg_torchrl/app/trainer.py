@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from pathlib import Path
 
@@ -31,6 +32,13 @@ from pg_torchrl.models import reset_exploration_noise
 from pg_torchrl.updates import NonFiniteLossError, linear_schedule
 
 __all__ = ["Trainer", "History", "NonFiniteLossError", "TrainingInterrupted", "evaluate", "trainer_from_checkpoint"]
+
+
+def _compile_cache() -> None:
+    """torch.compile's code cache: ``TORCHINDUCTOR_CACHE_DIR`` when set, else ``$XDG_CACHE_HOME/pg_torchrl/
+    torchinductor`` (``~/.cache`` without it), which outlives the run and the machine's /tmp."""
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pg_torchrl" / "torchinductor"
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache))
 
 
 class TrainingInterrupted(Exception):
@@ -97,6 +105,9 @@ class Trainer:
                               "every batch would train with step size 0")
         self.update = algorithm.update(self.loss, cfg, linear_schedule(c.frames_per_batch, c.total_frames,
                                                                        start=schedule[0], factor=schedule[1]))
+        if cfg.optim.compile:
+            _compile_cache()
+            self.update.compile()
         self.logger = logs.make_logger(cfg, self.run_dir)
         self.history = History()
         self.iteration = self.frames = 0
@@ -193,6 +204,7 @@ def _run(t: Trainer) -> dict:
     bar = Progress(cfg.collector.total_frames, frames=t.frames, bar=cfg.logger.progress,
                    print_every=cfg.logger.print_every)
     last_return = math.nan
+    report_compile = cfg.optim.compile
     final = None  # the final evaluation, before the bar closes: the bar shows the one the summary reports
     update_seconds, start_frames, run_seconds = 0.0, t.frames, 0.0  # run_seconds: this call's share
     start = tick = time.perf_counter()  # t.seconds counts collection and updates, not evaluations
@@ -218,6 +230,10 @@ def _run(t: Trainer) -> dict:
                 now = time.perf_counter()
                 update_seconds += now - t_update
                 t.update_seconds += now - t_update
+                if report_compile:  # this call's first update compiled the loss (or loaded it from the cache)
+                    report_compile = False
+                    print(f"optim.compile: the first update took {now - t_update:.1f} s (compiling the loss; "
+                          f"cached in {os.environ['TORCHINDUCTOR_CACHE_DIR']})", flush=True)
                 run_seconds += now - tick
                 t.seconds += now - tick
                 fps = (t.frames - start_frames) / run_seconds

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
 from tensordict.utils import NestedKey
+import torch
 from torch import Tensor
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
@@ -23,6 +24,18 @@ from pg_torchrl.objectives.functional import CRITIC_LOSSES
 from pg_torchrl.objectives.terms import entropy_of  # noqa: F401  (re-exported)
 from pg_torchrl.value import RewardToGoEstimator
 from pg_torchrl.value.functional import check_gamma
+
+
+def set_scalar_buffer(module: torch.nn.Module, name: str, value: float) -> None:
+    """Hold ``value`` in ``module``'s 0-d non-persistent buffer ``name`` (created on first use), updated in
+    place: a hyperparameter changed between batches (PPO's ε, the KL penalty's β) is then an input of a
+    ``torch.compile``'d graph, not a constant baked into it."""
+    buf = getattr(module, name, None)
+    if buf is None:
+        module.register_buffer(name, torch.tensor(float(value)), persistent=False)
+    else:
+        with torch.no_grad():
+            buf.fill_(float(value))
 
 
 def _check_hyperparams(hyperparams: dict) -> None:

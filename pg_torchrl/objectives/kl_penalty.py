@@ -21,7 +21,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBas
 
 from pg_torchrl._checks import check_number
 from pg_torchrl.objectives import terms
-from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.common import PolicyGradientLoss, set_scalar_buffer
 from pg_torchrl.objectives.functional import kl_penalized_surrogate_loss
 
 __all__ = ["KLPenaltyLoss"]
@@ -80,6 +80,7 @@ class KLPenaltyLoss(PolicyGradientLoss):
         """Set β of eq. (2), a finite number ≥ 0 (a ``ValueError`` otherwise): the hyperparameter the update
         rule adapts (eq. 4)."""
         self._beta = float(check_number("beta", beta, low=0))
+        set_scalar_buffer(self, "_beta_t", self._beta)  # β under torch.compile: a graph input (see PPOClipLoss._eps)
 
     @property
     def in_keys(self):
@@ -91,7 +92,8 @@ class KLPenaltyLoss(PolicyGradientLoss):
         log_ratio = terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist)  # log of eq. (1)
         kl = terms.kl(self, td, dist)
         out = self._output(
-            loss_objective=kl_penalized_surrogate_loss(log_ratio, advantage, kl, self.beta),  # −eq. (2)
+            loss_objective=kl_penalized_surrogate_loss(
+                log_ratio, advantage, kl, self._beta_t if torch.compiler.is_compiling() else self._beta),  # −eq. (2)
             kl=kl.detach().mean(),
             **terms.critic_terms(self, td, diagnostics=diagnostics),  # eq. (3)
             **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),

@@ -27,7 +27,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBas
 
 from pg_torchrl._checks import check_number
 from pg_torchrl.objectives import terms
-from pg_torchrl.objectives.common import PolicyGradientLoss
+from pg_torchrl.objectives.common import PolicyGradientLoss, set_scalar_buffer
 from pg_torchrl.objectives.functional import clipped_surrogate_loss, k3_kl
 
 __all__ = ["PPOClipLoss"]
@@ -120,6 +120,12 @@ class PPOClipLoss(PolicyGradientLoss):
         rule schedules (:class:`~pg_torchrl.updates.PPOUpdate`'s ``clip_epsilon``)."""
         self._clip_epsilon = float(check_number("clip_epsilon", clip_epsilon, low=0, high=1, low_open=True,
                                                 high_open=True))
+        set_scalar_buffer(self, "_clip_epsilon_t", self._clip_epsilon)
+
+    def _eps(self):
+        """ε as ``terms`` uses it: the float, or under ``torch.compile`` the tensor that holds it (a new ε then
+        changes an input of the compiled graph, not a constant baked into it: no recompile)."""
+        return self._clip_epsilon_t if torch.compiler.is_compiling() else self._clip_epsilon
 
     @property
     def in_keys(self):
@@ -133,7 +139,7 @@ class PPOClipLoss(PolicyGradientLoss):
         dist = terms.policy_dist(self, td)
         log_ratio = terms.log_prob(self, td, dist) - terms.old_log_prob(self, td, dist)  # log of eq. (1)
         out = self._output(
-            loss_objective=clipped_surrogate_loss(log_ratio, advantage, self.clip_epsilon),  # −eq. (2)
+            loss_objective=clipped_surrogate_loss(log_ratio, advantage, self._eps()),  # −eq. (2)
             **terms.critic_terms(self, td, clip=self.clip_value, diagnostics=diagnostics),  # eq. (3) / (3')
             **terms.entropy_terms(self, dist, td, diagnostics=diagnostics),  # eq. (4)
         )
@@ -141,7 +147,7 @@ class PPOClipLoss(PolicyGradientLoss):
             out.set("kl_approx", k3_kl(log_ratio).mean())  # eq. (5)
             if diagnostics:
                 ratio = log_ratio.exp()
-                out.set("clip_fraction", ((ratio - 1).abs() > self.clip_epsilon).float().mean())
+                out.set("clip_fraction", ((ratio - 1).abs() > self._eps()).float().mean())
                 out.set("ratio_mean", ratio.mean())
                 out.set("ratio_max", ratio.max())
         return out

@@ -102,6 +102,15 @@ class Update:
                 f"parameters {bad} became non-finite in the update of iteration {index + 1} (a step too large: "
                 "learning rate, max_kl?); stopped, nothing of this iteration was saved")
 
+    def compile(self, **options) -> Update:
+        """``torch.compile`` what this rule's gradient steps run, in place: the loss's ``terms`` (its forward,
+        and the backward that AOTAutograd derives from it); ``options`` go to ``torch.compile`` (e.g.
+        ``backend=``, ``mode=``). The optimizer step and the gradient clipping stay eager. ε and β enter the
+        graph as tensors, so their schedules recompile nothing; a new minibatch size compiles once more (then
+        with dynamic shapes). Returns ``self``."""
+        self.loss.terms = torch.compile(self.loss.terms, **options)
+        return self
+
     def estimate(self, batch: TensorDictBase, *, force: bool = False) -> TensorDictBase:
         """Write ``"advantage"`` and ``"value_target"`` into ``batch`` with the estimator, unless the batch
         holds them already (and ``force`` is False): then they are used as they are. Returns ``batch``."""

@@ -87,6 +87,12 @@ class TRPOUpdate(Update):
         self.max_grad_norm = max_grad_norm
         self.minibatches = Minibatches(epochs=epochs, num_minibatches=num_minibatches)
 
+    def compile(self, **options) -> TRPOUpdate:
+        """``torch.compile`` the critic fit's loss (``loss.critic_loss``), in place. The trust-region step stays
+        eager: its Fisher-vector products differentiate the KL twice, which compiled graphs do not support."""
+        self.loss.critic_loss = torch.compile(self.loss.critic_loss, **options)
+        return self
+
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         self.estimate(batch)
         flat = batch.reshape(-1)
