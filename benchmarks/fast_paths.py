@@ -9,6 +9,10 @@ interleaved, medians):
   minibatch    one PPO minibatch step (256 of 2048, configs/ppo_cartpole.yaml's loss: slice, loss, backward,
                clip, Adam) as PPOUpdate runs it, against bare torch on the same networks and tensors; and
                Adam fused=True against foreach=True (the same step)
+  compile      optim.compile: one whole PPO update (configs/ppo_cartpole.yaml and configs/ppo_hopper.yaml:
+               GAE, epochs × minibatches) eager against torch.compile'd (inductor), both from the same
+               parameters on the same batches; the first compiled update with an empty code cache and with a
+               warm one; from how many frames it pays
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ import torch
 
 from benchmarks.breakdown import _interleaved
 
-__all__ = ["part_collector", "part_finite_check", "part_minibatch"]
+__all__ = ["part_collector", "part_finite_check", "part_minibatch", "part_compile"]
 
 
 def _collector(env, actor, frames):
@@ -147,3 +151,56 @@ def part_minibatch(rounds: int, n: int = 2048, size: int = 256) -> None:
            [("pg_torchrl (Minibatches + loss.terms + gradient_step), Adam fused", m["ours"], m["plain"]),
             ("the same, Adam foreach", m["ours_foreach"], m["plain"]),
             ("bare torch, Adam fused", m["plain"], m["plain"])], "bare torch")
+
+
+def part_compile(rounds: int, configs=("ppo_cartpole.yaml", "ppo_hopper.yaml"), batches: int = 4) -> None:
+    import os
+    import tempfile
+    import time
+
+    from benchmarks.breakdown import CONFIGS, QUIET
+    from pg_torchrl.app.collectors import make_collector
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
+
+    print(f"## optim.compile: one PPO update (ms), eager and compiled, median of {rounds} interleaved rounds\n\n"
+          "| config | frames per batch | eager | compiled | ratio | first compiled update, empty cache / warm "
+          "(s) | pays after (frames), empty / warm | saved per 1M frames (s) |\n|---|---:|---:|---:|---:|---:|---:|---:|")
+    cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    try:
+        for config in configs:
+            cfg = load_config(CONFIGS / config, QUIET)
+            fpb = cfg.collector.frames_per_batch
+            eager, compiled = (Trainer(cfg, run_dir=tempfile.mkdtemp()) for _ in range(2))  # same seed: same nets
+            c = make_collector(cfg, eager.env, eager.actor, total_frames=batches * fpb, frames=0,
+                               make_worker_env=eager.parts.make_worker_env)
+            data = [b.clone() for b in c]
+            c.shutdown()
+            compiled.update.compile()
+            firsts = []
+            for _ in ("empty", "warm"):  # a fresh compile each time; the second finds the first's code on disk
+                os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache_dir = cache_dir if firsts else tempfile.mkdtemp()
+                torch._dynamo.reset()
+                start = time.perf_counter()
+                compiled.update(data[0].clone())
+                firsts.append(time.perf_counter() - start)
+            k = [0]
+
+            def batch():
+                k[0] += 1
+                return data[k[0] % len(data)].clone()
+
+            m = _interleaved({"eager": lambda: eager.update(batch()), "compiled": lambda: compiled.update(batch())},
+                             rounds, calls=3)
+            saved = (m["eager"] - m["compiled"]) / 1e3  # s per batch
+            compile_s = [f - m["compiled"] / 1e3 for f in firsts]
+            pays = " / ".join(f"{s_ / saved * fpb:,.0f}" if saved > 0 else "never" for s_ in compile_s)
+            print(f"| {config} | {fpb} | {m['eager']:.1f} | {m['compiled']:.1f} | {m['compiled'] / m['eager']:.2f}× | "
+                  f"{firsts[0]:.1f} / {firsts[1]:.1f} | {pays} | {saved * 1e6 / fpb:.0f} |")
+    finally:
+        torch._dynamo.reset()
+        if cache is None:
+            os.environ.pop("TORCHINDUCTOR_CACHE_DIR", None)
+        else:
+            os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache
+    print()

@@ -5,6 +5,9 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
     python -m benchmarks.run --suite full             # every cell, 3 seeds, RL Zoo's budgets (~100 min on 2 cores);
                                                       # rewrites docs/benchmarks.md's table and its curves
     python -m benchmarks.run --suite full --cells ppo/CartPole-v1 a2c/MountainCar-v0 --seeds 0 1
+    python -m benchmarks.run --suite speed            # training frames/s at RL Zoo's settings, every CartPole cell and
+                                                      # the nine MuJoCo cells, 2 rounds, with the collector and
+                                                      # minibatch floors; rewrites docs/benchmarks.md's speed table
     python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
                                                       # extra), 3 seeds, RL Zoo's 1M budgets; ours and the peer side by
                                                       # side, one core each; each run saves every 100k steps and
@@ -89,16 +92,17 @@ _ZOO_256 = {"log_std_init": -2, "ortho_init": False, "activation_fn": torch.nn.R
 
 
 CELLS = [
-    Cell("ppo", "CartPole-v1", "ppo_cartpole.yaml", 5120, {"quick": 20480, "full": 100096},
+    Cell("ppo", "CartPole-v1", "ppo_cartpole.yaml", 5120, {"quick": 20480, "full": 100096, "speed": 100096},
          dict(n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
               learning_rate=lin(1e-3), clip_range=lin(0.2)), torchrl_native=True, same_settings=True),
-    Cell("a2c", "CartPole-v1", "a2c_cartpole.yaml", 10000, {"quick": 20000, "full": 500000},
+    Cell("a2c", "CartPole-v1", "a2c_cartpole.yaml", 10000, {"quick": 20000, "full": 500000, "speed": 200000},
          dict(n_envs=8, ent_coef=0.0), same_settings=True),
-    Cell("trpo", "CartPole-v1", "trpo_cartpole.yaml", 10240, {"quick": 20480, "full": 100352},
+    Cell("trpo", "CartPole-v1", "trpo_cartpole.yaml", 10240, {"quick": 20480, "full": 100352, "speed": 100352},
          dict(n_envs=2, n_steps=512, batch_size=512, cg_damping=1e-3, gae_lambda=0.98, gamma=0.99,
               learning_rate=1e-3, n_critic_updates=20)),
-    Cell("reinforce", "CartPole-v1", "reinforce_cartpole.yaml", 8000, {"quick": 24000, "full": 200000}),
-    Cell("ppo_kl", "CartPole-v1", "ppo_kl_cartpole.yaml", 5120, {"quick": 20480, "full": 100096}),
+    Cell("reinforce", "CartPole-v1", "reinforce_cartpole.yaml", 8000, {"quick": 24000, "full": 200000,
+                                                                          "speed": 200000}),
+    Cell("ppo_kl", "CartPole-v1", "ppo_kl_cartpole.yaml", 5120, {"quick": 20480, "full": 100096, "speed": 100096}),
     Cell("ppo", "MountainCar-v0", "ppo_mountaincar.yaml", 10240, {"quick": 10240, "full": 1003520},
          dict(normalize=True, n_envs=16, n_steps=16, gae_lambda=0.98, gamma=0.99, n_epochs=4, ent_coef=0.0)),
     Cell("a2c", "MountainCar-v0", "a2c_mountaincar_rlzoo.yaml", 10240, {"quick": 10240, "full": 1003520},
@@ -128,7 +132,7 @@ CELLS = [
     Cell("reinforce", "MountainCarContinuous-v0", "reinforce_mountaincar_continuous.yaml", 10240,
          {"quick": 10240, "full": 102400}),
     # MuJoCo (the mujoco extra), rl-baselines3-zoo @ 22e3ff2 hyperparams/{ppo,trpo,a2c}.yml, the -v4 entries
-    *[Cell("ppo", f"{env}-v5", f"ppo_{env.lower()}.yaml", 51200, {"mujoco": 1000448},
+    *[Cell("ppo", f"{env}-v5", f"ppo_{env.lower()}.yaml", 51200, {"mujoco": 1000448, "speed": 51200},
            dict(normalize=True, n_envs=1, n_steps=512, **zoo)) for env, zoo in (
         ("Hopper", dict(batch_size=32, gamma=0.999, learning_rate=9.80828e-05, ent_coef=0.00229519, clip_range=0.2,
                         n_epochs=5, gae_lambda=0.99, max_grad_norm=0.7, vf_coef=0.835671, policy_kwargs=_ZOO_256)),
@@ -137,12 +141,13 @@ CELLS = [
                              policy_kwargs=_ZOO_256)),
         ("Walker2d", dict(batch_size=32, gamma=0.99, learning_rate=5.05041e-05, ent_coef=0.000585045, clip_range=0.1,
                           n_epochs=20, gae_lambda=0.95, max_grad_norm=1.0, vf_coef=0.871923)))],
-    *[Cell("trpo", f"{env}-v5", f"trpo_{env.lower()}.yaml", 51200, {"mujoco": 1001472},
+    *[Cell("trpo", f"{env}-v5", f"trpo_{env.lower()}.yaml", 51200, {"mujoco": 1001472, "speed": 51200},
            dict(normalize=True, n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95,
                 sub_sampling_factor=1, cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
                 **({"target_kl": 0.04} if env == "HalfCheetah" else {})))
       for env in ("Hopper", "HalfCheetah", "Walker2d")],
-    *[Cell("a2c", f"{env}-v5", f"a2c_{env.lower()}.yaml", 51200, {"mujoco": 1000000}, dict(normalize=True, n_envs=1))
+    *[Cell("a2c", f"{env}-v5", f"a2c_{env.lower()}.yaml", 51200, {"mujoco": 1000000, "speed": 51200},
+           dict(normalize=True, n_envs=1))
       for env in ("Hopper", "HalfCheetah", "Walker2d")],
 ]
 CELLS_BY_NAME = {c.name: c for c in CELLS}
@@ -162,6 +167,9 @@ def settings_mismatch(cell: Cell) -> dict:
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS if "full" in c.frames], seeds=[0, 1, 2]),
+    # training frames/s at RL Zoo's settings: every CartPole cell and the nine MuJoCo cells, 2 rounds (seeds),
+    # the runner order reversed in the second; then the collector and minibatch floors (benchmarks.fast_paths)
+    "speed": dict(cells=[c.name for c in CELLS if "speed" in c.frames], seeds=[0, 1]),
     # the mujoco extra; PPO and TRPO (the A2C cells run with --cells a2c/Hopper-v5 ...)
     "mujoco": dict(cells=[c.name for c in CELLS if "mujoco" in c.frames and c.algorithm != "a2c"], seeds=[0, 1, 2]),
 }
@@ -398,6 +406,14 @@ def _job(spec: str) -> None:
     print("RESULT " + json.dumps(asdict(result)), flush=True)
 
 
+def runners_of(cell: Cell, peers: list[str], round_: int) -> list[str]:
+    """The runs of ``cell`` in one seed (a round): ours and its peers, in an order reversed every other
+    round, so that neither side always goes first."""
+    runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in peers else []) + \
+              (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in peers else [])
+    return runners[::-1] if round_ % 2 else runners
+
+
 def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
     (result,) = _spawn_side_by_side(cell, [runner], frames, seed, jobs=1)
     if isinstance(result, RuntimeError):
@@ -488,6 +504,7 @@ def markdown(results: list[Result], suite: str) -> str:
 # issue 6's speed targets: pg_torchrl's training frames/s over the peer's, CartPole-v1 (the algorithms' declarations)
 SPEED_TARGETS = {f"{name}/CartPole-v1": a.peer.speed_target for name, a in ALGORITHMS.items()
                  if a.peer is not None and a.peer.speed_target is not None}
+SPEED_TARGETS.update({c.name: 1.2 for c in CELLS if c.env_id.split("-")[0] in ("Hopper", "HalfCheetah", "Walker2d")})
 
 
 def _ordered(results: list[Result]) -> list[Result]:
@@ -533,6 +550,19 @@ def ratios(results: list[Result]) -> str:
     return "\n".join(out)
 
 
+def floors(rounds: int) -> str:
+    """The two floor ratios (benchmarks.fast_paths, in a subprocess of one torch thread): the collector step
+    against a plain gymnasium loop (Hopper-v5 × 1, RL Zoo's normalizations) and PPO's minibatch step against
+    bare torch; and what env.check_finite costs a CartPole × 8 step; as markdown tables."""
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.breakdown", "collector", "minibatch", "finite-check",
+                           "--rounds",
+                           str(rounds)], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if proc.returncode != 0:
+        raise SystemExit(f"the floor measurements failed:\n{proc.stderr[-3000:]}")
+    return proc.stdout.strip()
+
+
 def update_doc(path: Path, suite: str, table: str) -> None:
     """Replace the text between ``<!-- benchmarks.run SUITE start -->`` and ``... end -->`` in ``path``."""
     start, end = f"<!-- benchmarks.run {suite} start -->", f"<!-- benchmarks.run {suite} end -->"
@@ -565,7 +595,7 @@ def plot(results: list[Result], path: Path) -> Path | None:
 
 def publishes(args) -> bool:
     """``--suite full`` (or ``mujoco``) with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
-    return args.suite in ("full", "mujoco") and not (args.cells or args.seeds or args.frames)
+    return args.suite in ("full", "mujoco", "speed") and not (args.cells or args.seeds or args.frames)
 
 
 def main(argv=None):
@@ -587,6 +617,8 @@ def main(argv=None):
                         help="2: ours and the peer of the same (cell, seed) side by side, one core each")
     parser.add_argument("--save-every", type=int, default=None, metavar="STEPS",
                         help=f"env steps between a run's saves into runs/benchmarks/<suite>_runs/ (default {SAVE_EVERY:,})")
+    parser.add_argument("--rounds-floors", type=int, default=5,
+                        help="--suite speed: interleaved rounds of the collector and minibatch floors (default 5)")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     # SIGTERM unwinds like Ctrl-C: the running subprocesses are killed, the saved runs stay for --resume
@@ -617,7 +649,8 @@ def main(argv=None):
     out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
     if publishes(args):  # the whole full suite regenerates the published table and curves
         args.update_doc = args.update_doc or ROOT / "docs" / "benchmarks.md"
-        args.plots = args.plots or ROOT / "docs" / "figures" / "benchmarks"
+        if args.suite != "speed":  # the speed suite's short runs make no learning curves worth publishing
+            args.plots = args.plots or ROOT / "docs" / "figures" / "benchmarks"
     out_json.parent.mkdir(parents=True, exist_ok=True)
     runs_root = out_json.parent / f"{out_json.stem}_runs"
     results: list[Result] = []
@@ -629,8 +662,7 @@ def main(argv=None):
     start = time.perf_counter()
     for seed in seeds:  # seed-major: an interrupted suite leaves whole seeds behind
         for cell in cells:
-            runners = ["pg_torchrl"] + (["sb3"] if cell.sb3 and "sb3" in args.peers else []) + \
-                      (["torchrl_native"] if cell.torchrl_native and "torchrl_native" in args.peers else [])
+            runners = runners_of(cell, args.peers, seeds.index(seed))
             frames = args.frames or cell.frames[args.suite]
             todo = [runner for runner in runners  # interleaved within each seed (side by side with --jobs 2)
                     if (cell.name, implementation(cell, runner), seed, frames) not in done]
@@ -657,6 +689,8 @@ def main(argv=None):
                 print(f"  {cell.name} seed {seed}: {len(todo)} runs side by side (cores {cores})", flush=True)
             _save(out_json, results)
     table = markdown(results, args.suite) + "\n\n" + ratios(results)
+    if args.suite == "speed" and not args.cells:
+        table += "\n\n" + floors(args.rounds_floors)
     print("\n" + table)
     if args.markdown:
         args.markdown.write_text(table + "\n")

@@ -261,3 +261,17 @@ def _harness_at(out, *args):
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc.stdout, json.loads(out.read_text())
+
+
+def test_the_speed_suite_covers_every_cartpole_and_mujoco_cell_in_alternating_rounds():
+    from benchmarks.run import CELLS_BY_NAME, SPEED_TARGETS, SUITES, runners_of
+
+    cells = SUITES["speed"]["cells"]
+    assert {c for c in CELLS_BY_NAME if c.endswith("CartPole-v1")} <= set(cells)
+    assert {f"{a}/{e}-v5" for a in ("ppo", "trpo", "a2c") for e in ("Hopper", "HalfCheetah", "Walker2d")} <= set(cells)
+    assert len(SUITES["speed"]["seeds"]) >= 2
+    assert all(SPEED_TARGETS[c] == 1.2 for c in cells if "-v5" in c)
+    ppo = CELLS_BY_NAME["ppo/CartPole-v1"]
+    assert runners_of(ppo, ["sb3", "torchrl_native"], 0) == ["pg_torchrl", "sb3", "torchrl_native"]
+    assert runners_of(ppo, ["sb3", "torchrl_native"], 1) == ["torchrl_native", "sb3", "pg_torchrl"]
+    assert runners_of(CELLS_BY_NAME["reinforce/CartPole-v1"], ["sb3"], 1) == ["pg_torchrl"]
