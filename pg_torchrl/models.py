@@ -13,6 +13,7 @@ are ``ValueOperator``s that write ``"state_value"``.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -83,11 +84,64 @@ class PolicyActor(ProbabilisticActor):
         out = params_module.module(*(tensordict.get(k) for k in params_module.in_keys))
         for key, value in zip(params_module.out_keys, out if isinstance(out, tuple) else (out,)):
             tensordict.set(key, value)
-        dist = prob.get_dist(tensordict)
-        sample, log_prob = sample_and_log_prob(dist, torch.Size(), reparameterize=dist.has_rsample)
+        fast = _fast_sampler(prob) if not torch.is_grad_enabled() else None
+        if fast is not None:
+            sample, log_prob = fast(**{name: tensordict.get(key) for name, key in zip(prob.dist_keys, prob.in_keys)})
+        else:
+            dist = prob.get_dist(tensordict)
+            sample, log_prob = sample_and_log_prob(dist, torch.Size(), reparameterize=dist.has_rsample)
         tensordict.set(prob.dist_sample_keys[0], sample)
         tensordict.set(prob.log_prob_key, log_prob)
         return tensordict
+
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def _normal_draw(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``u = μ + σ·ε`` (``Normal.rsample``'s draw from the torch RNG) and ``log N(u; μ, σ)`` per dimension, as
+    ``Normal.log_prob`` computes it."""
+    shape = torch.broadcast_shapes(loc.shape, scale.shape)  # Normal broadcasts μ and σ
+    loc, scale = loc.expand(shape), scale.expand(shape)
+    u = loc + torch.empty(shape, dtype=loc.dtype, device=loc.device).normal_() * scale
+    return u, -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
+
+
+def _sample_independent_normal(loc, scale):
+    """IndependentNormal's sample and log-probability: ``u``, ``Σ_j log N(u_j; μ_j, σ_j)``."""
+    u, log_prob = _normal_draw(loc, scale)
+    return u, log_prob.sum(-1)
+
+
+def _sample_tanh_normal(loc, scale):
+    """TanhNormal's (bounds ±1, ``safe_tanh``) ``rsample_and_log_prob``: ``a = tanh(u)`` clamped to ±(1 − the
+    dtype's resolution), ``log π(a) = Σ_j [log N(u_j) − 2(log 2 − u_j − softplus(−2u_j))]`` (tanh's log-Jacobian,
+    torch's ``TanhTransform`` formula), from the same pre-tanh draw ``u``."""
+    u, log_prob = _normal_draw(loc, scale)
+    lim = 1.0 - torch.finfo(u.dtype).resolution
+    jacobian = 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
+    return u.tanh().clamp(-lim, lim), log_prob.sum(-1) - jacobian.sum(-1)
+
+
+def _fast_sampler(prob):
+    """The closed-form sampler for ``prob``'s distribution, where it has one: the collector's two continuous
+    policies (IndependentNormal; TanhNormal on ±1 bounds) without constructing distribution objects and
+    validating their arguments on every step — the same draws from the torch RNG and the same values as
+    TorchRL's ``sample_and_log_prob`` (tested: tests/test_envs.py). None: the stock path."""
+    cls, kwargs = prob.distribution_class, prob.distribution_kwargs
+    if list(prob.dist_keys) != ["loc", "scale"]:
+        return None
+    if cls is IndependentNormal and set(kwargs) <= {"tanh_loc"} and not kwargs.get("tanh_loc"):
+        return _sample_independent_normal
+    if (cls is TanhNormal and set(kwargs) <= {"low", "high", "tanh_loc", "safe_tanh"} and not kwargs.get("tanh_loc")
+            and kwargs.get("safe_tanh", True) and _is_all(kwargs.get("low", -1.0), -1.0)
+            and _is_all(kwargs.get("high", 1.0), 1.0)):
+        return _sample_tanh_normal
+    return None
+
+
+def _is_all(bound, value: float) -> bool:
+    return bool((torch.as_tensor(bound) == value).all())
 
 
 class GSDEHead(nn.Module):

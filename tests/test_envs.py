@@ -98,27 +98,35 @@ def test_obs_norm_standardizes():
     assert obs.mean(0).abs().max() < 1.0 and (obs.std(0) - 1).abs().max() < 0.6
 
 
-@pytest.mark.parametrize("env_id,dist", [("CartPole-v1", "tanh_normal"), ("Pendulum-v1", "tanh_normal"),
-                                         ("Pendulum-v1", "normal")])
-def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist):
+@pytest.mark.parametrize("env_id,dist,closed_form", [
+    ("CartPole-v1", "tanh_normal", False), ("Pendulum-v1", "tanh_normal", False),  # Categorical; bounds ±2
+    ("Pendulum-v1", "normal", True), ("Pendulum-v1", "normal_clipped", True),  # IndependentNormal
+    ("MountainCarContinuous-v0", "tanh_normal", True)])  # TanhNormal on ±1
+def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist, closed_form):
+    """The collector's call (no grad, sampling) and the others: the same keys, values and draws as the stock
+    ProbabilisticActor forward; where the distribution has a closed-form sampler, it is the one used."""
     from torchrl.envs import ExplorationType, set_exploration_type
     from torchrl.modules import ProbabilisticActor
 
-    from pg_torchrl.models import PolicyActor, make_actor
+    from pg_torchrl.models import PolicyActor, _fast_sampler, make_actor
 
     env = make_env(env_id, 4, seed=0)
     actor = make_actor(env, continuous_distribution=dist)
     assert isinstance(actor, PolicyActor)
+    assert (_fast_sampler(actor.module[-1]) is not None) == closed_form
     td = env.reset()
     for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
-        with set_exploration_type(kind):
-            torch.manual_seed(1)
-            ours = actor(td.clone())
-            torch.manual_seed(1)
-            stock = ProbabilisticActor.forward(actor, td.clone())
-        assert set(ours.keys(True)) == set(stock.keys(True))
-        for key in stock.keys(True, True):
-            torch.testing.assert_close(ours[key], stock[key], msg=str(key))
+        for grad in (False, True):
+            with set_exploration_type(kind), torch.set_grad_enabled(grad):
+                torch.manual_seed(1)
+                ours = actor(td.clone())
+                after_ours = torch.rand(1)  # the same number of draws from the RNG
+                torch.manual_seed(1)
+                stock = ProbabilisticActor.forward(actor, td.clone())
+                after_stock = torch.rand(1)
+            assert set(ours.keys(True)) == set(stock.keys(True)) and torch.equal(after_ours, after_stock)
+            for key in stock.keys(True, True):
+                assert torch.equal(ours[key], stock[key]), (str(key), kind, grad)
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1"])
