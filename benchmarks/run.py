@@ -76,10 +76,11 @@ class Cell:
     sb3: dict | None = None  # RL Zoo hyperparameters for the peer (None: no peer)
     torchrl_native: bool = False
     same_settings: bool = False  # our config does the peer's computation (frames/s compares like with like)
+    variant: str = ""  # a second config of ours for the same (algorithm, env): named <algorithm>/<env>@<variant>
 
     @property
     def name(self) -> str:
-        return f"{self.algorithm}/{self.env_id}"
+        return f"{self.algorithm}/{self.env_id}" + (f"@{self.variant}" if self.variant else "")
 
 
 def lin(x: float) -> dict:
@@ -141,6 +142,8 @@ CELLS = [
                              policy_kwargs=_ZOO_256)),
         ("Walker2d", dict(batch_size=32, gamma=0.99, learning_rate=5.05041e-05, ent_coef=0.000585045, clip_range=0.1,
                           n_epochs=20, gae_lambda=0.95, max_grad_norm=1.0, vf_coef=0.871923)))],
+    # CleanRL's ppo_continuous_action settings (its benchmark: 2383 ± 272 on Hopper-v4 at 1M), ours only
+    Cell("ppo", "Hopper-v5", "ppo_hopper_cleanrl.yaml", 51200, {"mujoco": 1001472}, variant="cleanrl"),
     *[Cell("trpo", f"{env}-v5", f"trpo_{env.lower()}.yaml", 51200, {"mujoco": 1001472, "speed": 51200},
            dict(normalize=True, n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95,
                 sub_sampling_factor=1, cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
@@ -504,7 +507,8 @@ def markdown(results: list[Result], suite: str) -> str:
 # issue 6's speed targets: pg_torchrl's training frames/s over the peer's, CartPole-v1 (the algorithms' declarations)
 SPEED_TARGETS = {f"{name}/CartPole-v1": a.peer.speed_target for name, a in ALGORITHMS.items()
                  if a.peer is not None and a.peer.speed_target is not None}
-SPEED_TARGETS.update({c.name: 1.2 for c in CELLS if c.env_id.split("-")[0] in ("Hopper", "HalfCheetah", "Walker2d")})
+SPEED_TARGETS.update({c.name: 1.2 for c in CELLS  # issue 19's target on MuJoCo at RL Zoo's settings
+                      if c.sb3 and c.env_id.split("-")[0] in ("Hopper", "HalfCheetah", "Walker2d")})
 
 
 def _ordered(results: list[Result]) -> list[Result]:

@@ -75,7 +75,9 @@ def test_the_benchmarks_take_the_peers_from_the_declarations():
     from benchmarks.run import CELLS, SPEED_TARGETS, implementation, settings_mismatch
 
     declared = {f"{n}/CartPole-v1": a.peer.speed_target for n, a in ALGORITHMS.items() if a.peer and a.peer.speed_target}
-    assert SPEED_TARGETS == declared and declared
+    cartpole = {c: t for c, t in SPEED_TARGETS.items() if c.endswith("/CartPole-v1")}
+    assert cartpole == declared and declared
+    assert all(t == 1.2 for c, t in SPEED_TARGETS.items() if c not in cartpole)  # issue 19's MuJoCo target
     for cell in CELLS:
         if cell.sb3:
             assert implementation(cell, "sb3") == ALGORITHMS[cell.algorithm].peer.label
