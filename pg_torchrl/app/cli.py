@@ -184,7 +184,8 @@ def _record(args: argparse.Namespace) -> int:
 
     headless_gl()  # before mujoco is imported
     try:
-        _, returns = record(args.checkpoint, episodes=args.episodes, out=args.out, fps=args.fps)
+        _, returns = record(args.checkpoint, episodes=args.episodes, out=args.out, fps=args.fps,
+                            every=args.every, max_frames=args.max_frames, width=args.width, camera=args.camera)
     except RecordError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -255,6 +256,12 @@ def _parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParse
     p.add_argument("--episodes", type=_positive_int, default=1, help="episodes to record (default: 1)")
     p.add_argument("--out", default=None, help="agent.mp4 or agent.gif (default: agent.mp4 beside the checkpoint)")
     p.add_argument("--fps", type=_positive_int, default=None, help="frames per second (default: the env's)")
+    p.add_argument("--every", type=_positive_int, default=1,
+                   help="keep every k-th frame, played at fps / k (the same speed; a smaller file)")
+    p.add_argument("--max-frames", type=_positive_int, default=None,
+                   help="stop the video after this many frames (the episodes still run to their end)")
+    p.add_argument("--width", type=_positive_int, default=None, help="scale the frames to this width in pixels")
+    p.add_argument("--camera", default=None, help="the env's camera (MuJoCo: e.g. track, which follows the robot)")
     p.set_defaults(func=_record)
     p = commands["export"] = sub.add_parser("export", help="a standalone deterministic policy: raw observation in, "
                                                            "the env's action out")

@@ -7,7 +7,7 @@ from pathlib import Path
 from pg_torchrl.app._io import WriteError, atomic_write
 from pg_torchrl.envs.compat import flush_logger
 
-__all__ = ["make_logger", "log_scalars", "flush", "close", "cut_csv_logs"]
+__all__ = ["make_logger", "log_scalars", "log_video", "flush", "close", "cut_csv_logs", "VIDEO_NEEDS"]
 
 
 def make_logger(cfg, run_dir: Path):
@@ -83,6 +83,32 @@ def log_scalars(logger, scalars: dict[str, float], step: int) -> None:
                 logger.log_scalar(key, value, step=step)
         except OSError as err:
             raise WriteError(err.filename or _where(logger), err) from None
+
+
+# what a backend needs beyond the video extra to take a video: TorchRL's TensorboardLogger and WandbLogger
+# encode the frames again with moviepy (torch's add_video imports moviepy.editor, which moviepy 2 removed)
+VIDEO_NEEDS = {"tensorboard": ("moviepy.editor", "'moviepy<2'"), "wandb": ("moviepy", "moviepy")}
+
+
+def log_video(logger, name: str, path: Path, frames: list, step: int, fps: int) -> None:
+    """The video at ``path`` (its ``frames``: ``[H, W, 3]`` uint8 arrays) to the backends that take videos:
+    tensorboard and wandb through TorchRL's ``log_video``; mlflow as an artifact of the run under ``videos/``
+    (what TorchRL's ``MLFlowLogger.log_video`` does after encoding with torchcodec, which the file spares);
+    csv: the file itself (TorchRL's ``CSVLogger.log_video`` would ``torch.save`` the raw frames, some 350 MB for a
+    500-step CartPole episode)."""
+    kind = type(logger).__name__
+    if kind in ("TensorboardLogger", "WandbLogger"):
+        import numpy as np
+        import torch
+
+        video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).unsqueeze(0)  # [1, T, C, H, W]
+        extra = {"format": path.suffix[1:]} if kind == "WandbLogger" else {}
+        logger.log_video(name, video, step=step, fps=fps, **extra)
+    elif kind == "MLFlowLogger":
+        import mlflow
+
+        mlflow.set_experiment(experiment_id=logger.id)
+        mlflow.log_artifact(str(path), "videos")
 
 
 def flush(logger) -> None:

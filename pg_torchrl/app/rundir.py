@@ -11,7 +11,7 @@ from pg_torchrl.app.config import ConfigError
 
 __all__ = ["RunDir"]
 
-# what a run writes into its directory (logger.overwrite=true removes them before a new run)
+# what a run writes into its directory (logger.overwrite=true removes them, logs/ and videos/ before a new run)
 RUN_FILES = ("checkpoint.pt", "config.yaml", "learning_curve.png")
 
 
@@ -85,7 +85,8 @@ class RunDir:
             self._replace = False
             for name in RUN_FILES:
                 (self.path / name).unlink(missing_ok=True)
-            shutil.rmtree(self.path / "logs", ignore_errors=True)
+            for name in ("logs", "videos"):
+                shutil.rmtree(self.path / name, ignore_errors=True)
 
     def release(self) -> None:
         """Delete ``.lock`` (still holding the lock: see the class docstring), then drop the lock."""

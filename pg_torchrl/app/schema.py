@@ -127,6 +127,9 @@ class OptimConfig:
 class EvalConfig:
     interval: int = 10  # evaluate every k iterations (0: only at the end)
     episodes: int = 10  # deterministic episodes per evaluation, true env return
+    # every K-th evaluation (every interval·K iterations) also writes a video of one episode to
+    # <run dir>/videos/eval_<frames>.mp4 (.gif without imageio-ffmpeg) and to the logger where it takes videos; 0: off
+    record_every: int = 0
 
 
 @dataclass

@@ -25,6 +25,7 @@ from pg_torchrl.app.collectors import make_collector
 from pg_torchrl.app.config import ConfigError, TrainConfig, check_resume, to_dict
 from pg_torchrl.app.evaluation import History, evaluate
 from pg_torchrl.app.progress import Progress
+from pg_torchrl.app.record import EvalVideos
 from pg_torchrl.app.rundir import RunDir
 from pg_torchrl.envs import VectorGymEnv
 from pg_torchrl.models import reset_exploration_noise
@@ -48,7 +49,8 @@ class Trainer:
     ``Trainer(cfg).train()`` returns a summary dict (final evaluation return, frames, paths). ``env`` (a
     callable ``(num_envs, seed) -> torchrl.envs.EnvBase``), ``actor`` and ``critic`` replace the config's
     env and networks (see :func:`~pg_torchrl.app.build.build_parts`). The run directory holds the logger
-    output, ``checkpoint.pt`` (atomic), ``config.yaml`` and ``learning_curve.png``.
+    output, ``checkpoint.pt`` (atomic), ``config.yaml``, ``learning_curve.png`` and, with ``eval.record_every``,
+    ``videos/``.
 
     ``run_dir``: where the run goes (default ``<logger.run_dir>/<logger.name or a unique name>``); a new run
     refuses a directory that already holds one unless ``logger.overwrite``. ``existing_run``: the directory
@@ -98,6 +100,7 @@ class Trainer:
         self.update = algorithm.update(self.loss, cfg, linear_schedule(c.frames_per_batch, c.total_frames,
                                                                        start=schedule[0], factor=schedule[1]))
         self.logger = logs.make_logger(cfg, self.run_dir)
+        self.videos = EvalVideos(cfg, self.run_dir)  # its env is made at the first video
         self.history = History()
         self.iteration = self.frames = 0
         self.seconds = 0.0  # training wall-clock so far (collection + updates), across resumes
@@ -117,6 +120,7 @@ class Trainer:
         """End the logger's run (wandb, mlflow) and release the run directory's lock."""
         if self.logger is not None:
             logs.close(self.logger)
+        self.videos.close()
         self.dir.release()
 
     def checkpoint(self) -> Path:
@@ -139,6 +143,14 @@ class Trainer:
         self.history.record_eval(self.frames, mean, std, self.seconds)
         logs.log_scalars(self.logger, {"eval/episode_return": mean, "eval/episode_return_std": std}, self.frames)
         return mean, std
+
+    def record_video(self) -> Path:
+        """A video of one episode of the current deterministic policy at ``frames`` into
+        ``videos/eval_<frames>.mp4`` (:class:`~pg_torchrl.app.record.EvalVideos`), also to the logger where it
+        takes videos (:func:`~pg_torchrl.app.logs.log_video`); returns its path."""
+        path, frames, fps = self.videos.record(self.actor, self.parts.eval_obs_norm, self.frames)
+        logs.log_video(self.logger, "eval/video", path, frames, self.frames, fps)
+        return path
 
     def train(self) -> dict:
         """Run to ``collector.total_frames`` (from where a loaded checkpoint left off); returns a summary.
@@ -175,6 +187,7 @@ def _run(t: Trainer) -> dict:
     remaining = cfg.collector.total_frames - t.frames  # < total when resuming
     if t.frames:
         logs.cut_csv_logs(t.run_dir, t.frames)
+        t.videos.cut(t.frames)
     if not t.env_restored:
         t.update.start()  # the collector resets the envs: carried episodes can never finish
     t.env_restored = False
@@ -228,6 +241,8 @@ def _run(t: Trainer) -> dict:
                                      t.frames)
                 if cfg.eval.interval and t.iteration % cfg.eval.interval == 0:
                     t.evaluate()
+                    if cfg.eval.record_every and t.iteration % (cfg.eval.interval * cfg.eval.record_every) == 0:
+                        t.record_video()
                 if cfg.logger.checkpoint_interval and t.iteration % cfg.logger.checkpoint_interval == 0:
                     t.checkpoint()
                 bar.update(t.frames, _postfix(t.history, last_return, fps), iteration=t.iteration)

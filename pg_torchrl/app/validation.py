@@ -6,7 +6,8 @@ constants: activations, distributions, critic losses, estimator windows, env bac
 algorithm's ``check`` (its declaration's). The library's constructors own their ranges; where the config is
 checked before they run (γ, the PPO clip, TRPO's step) the rule here names the key early.
 :func:`check_runnable` asks the outside world: gymnasium (the env id, its spaces, ``env.kwargs``), torch (the
-device), the filesystem (``logger.run_dir``), ray and envpool when asked for.
+device), the filesystem (``logger.run_dir``), ray and envpool when asked for, and for ``eval.record_every`` the
+video packages and an env that renders.
 """
 from __future__ import annotations
 
@@ -63,7 +64,7 @@ def validate(cfg) -> None:
                 "optim.epochs", "optim.num_minibatches", "eval.episodes", "num_threads", "logger.log_interval",
                 "collector.num_workers"):
         require(_get(cfg, key) >= 1, key, _get(cfg, key), "an integer >= 1")
-    for key in ("eval.interval", "logger.checkpoint_interval", "logger.print_every", "seed"):
+    for key in ("eval.interval", "eval.record_every", "logger.checkpoint_interval", "logger.print_every", "seed"):
         require(_get(cfg, key) >= 0, key, _get(cfg, key), "an integer >= 0")
     for key in ("optim.lr", "optim.eps", "env.reward_clip"):
         require(_get(cfg, key) > 0, key, _get(cfg, key), "a value > 0")
@@ -89,6 +90,11 @@ def validate(cfg) -> None:
             e.shaping, "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     require(not (e.normalize_obs and e.running_obs_norm), "env.running_obs_norm", e.running_obs_norm,
             "false when env.normalize_obs is true (choose one observation normalization)")
+    if cfg.eval.record_every:
+        require(cfg.eval.interval > 0, "eval.record_every", cfg.eval.record_every,
+                "0 with eval.interval=0 (it records every K-th of the evaluations made every eval.interval iterations)")
+        require(e.id is not None, "eval.record_every", cfg.eval.record_every,
+                "0 with env.id=null (the videos are rendered by gymnasium.make(env.id, render_mode='rgb_array'))")
     require(not m.shared or m.critic, "model.shared", m.shared,
             "false unless model.critic is true (there is no critic to share layers with)")
     algorithm = ALGORITHMS[cfg.algorithm]
@@ -156,9 +162,43 @@ def check_runnable(cfg) -> None:
             check_envpool_id(e.id)
         except (ImportError, ValueError) as err:
             raise ConfigError(f"env.backend='envpool' with env.id={e.id!r}: {err}") from None
+    if cfg.eval.record_every:
+        from pg_torchrl.app.record import headless_gl
+
+        headless_gl()  # before _check_env imports mujoco
     space = _check_env(e.id, e.kwargs)
+    if cfg.eval.record_every:
+        _check_video(cfg)
     require(cfg.model.exploration == "gaussian" or type(space).__name__ == "Box", "model.exploration",
             cfg.model.exploration, f"'gaussian' for env.id={e.id!r}: gSDE needs Box actions, not {space}")
+
+
+def _check_video(cfg) -> None:
+    """``eval.record_every``: imageio to write the videos, an env that renders here, and what the logger needs
+    to take them."""
+    import importlib.util
+
+    from pg_torchrl.app.logs import VIDEO_NEEDS
+    from pg_torchrl.app.record import RecordError, check_renders
+
+    key = f"eval.record_every={cfg.eval.record_every}"
+    if importlib.util.find_spec("imageio") is None:
+        raise ConfigError(f"{key} writes its videos with imageio (MP4 with imageio-ffmpeg, else GIF): "
+                          "pip install -c constraints.txt -e '.[video]'")
+    module, package = VIDEO_NEEDS.get(cfg.logger.backend, (None, None))
+    if module is not None:
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ImportError:  # the parent package is missing
+            found = False
+        if not found:
+            raise ConfigError(f"{key} with logger.backend={cfg.logger.backend}: TorchRL's logger encodes the "
+                              f"video with {module}: pip install {package} (or logger.backend=csv: the videos "
+                              "are in <run dir>/videos/ with every backend)")
+    try:
+        check_renders(cfg.env.id, cfg.env.kwargs)
+    except RecordError as err:
+        raise ConfigError(f"{key}: {err}") from None
 
 
 def _check_run_dir(run_dir: str) -> None:
