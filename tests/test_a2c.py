@@ -109,6 +109,7 @@ def test_pendulum_runs(tmp_path):
     assert -2000 < summary["eval_return"] < 0
 
 
+@pytest.mark.learning  # minutes; the plumbing: test_shared_trunk_config_trains, test_resume.py's a2c cell
 def test_a2c_learns_cartpole(tmp_path):
     """SB3's A2C settings (configs/a2c_cartpole.yaml): ≥ 300 deterministic return within 100k env steps
     (measured: 500 for seeds 0, 1, 2)."""

@@ -247,6 +247,7 @@ def test_ppo_config_trains_continuous_and_shared(tmp_path):
     assert Trainer(cfg).train()["frames"] == 1280
 
 
+@pytest.mark.learning  # minutes; the plumbing: test_ppo_config_trains_continuous_and_shared, test_resume.py
 def test_ppo_learns_cartpole(tmp_path):
     """RL Zoo's settings (configs/ppo_cartpole.yaml), 40k of its 100k steps: ≥ 400 deterministic return
     (measured: 500 at 15k steps for seed 0; ``python -m benchmarks.run --suite full`` has three)."""

@@ -158,6 +158,7 @@ def test_interrupted_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
 
 
+@pytest.mark.learning  # minutes; the plumbing: the tiny runs above
 def test_reinforce_learns_cartpole(tmp_path):
     """Critic-free REINFORCE with reward-to-go: ≥ 250 deterministic return within 48k env steps
     (measured: 325–500 over seeds 0–4)."""

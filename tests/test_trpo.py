@@ -114,6 +114,7 @@ def test_npg_option_and_config_errors():
         load_config(CONFIGS / "trpo_cartpole.yaml", ["model.shared=true"])
 
 
+@pytest.mark.learning  # minutes; the plumbing: test_trpo_config_trains_and_logs_the_step, test_resume.py
 def test_trpo_learns_cartpole(tmp_path):
     """configs/trpo_cartpole.yaml: ≥ 300 deterministic return within 60k env steps."""
     cfg = load_config(CONFIGS / "trpo_cartpole.yaml", [
