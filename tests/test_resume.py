@@ -33,7 +33,7 @@ def train_cmd(config: str, frames: int, run_dir: Path) -> list[str]:
 @pytest.mark.parametrize("algorithm", list(CELLS))
 def test_kill_9_at_a_random_moment_then_resume_is_bit_identical(algorithm, tmp_path):
     config, frames = CELLS[algorithm]
-    subprocess.run(train_cmd(config, frames, tmp_path / "a"), check=True, capture_output=True)
+    assert cli.main(train_cmd(config, frames, tmp_path / "a")[3:]) == 0  # uninterrupted, here: one start fewer
     rng = random.Random(algorithm)
     proc = subprocess.Popen(train_cmd(config, frames, tmp_path / "b"), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
