@@ -11,6 +11,13 @@ Tiers (``pyproject.toml`` registers them; ``--strict-markers`` refuses any other
 - ``slow``: everything out of the default suite: the ``learning`` runs (marked ``slow`` here too) and long
   multi-process integration runs. ``python -m pytest -m slow`` runs them all.
 
+In parallel (pytest-xdist: ``python -m pytest -q -n 2 --dist loadgroup``, as CI runs it; plain
+``python -m pytest -q`` runs one test at a time, and the addopts name no xdist option): each worker is a process
+of its own with these guards, its own ``tmp_path`` tree and its own copy of a module-scoped fixture, and gives
+torch ``cores // workers`` intra-op threads (a ``Trainer`` sets its own), so that two workers do not
+oversubscribe two cores. Tests that must run on one worker in their file's order carry
+``pytest.mark.xdist_group`` (``--dist loadgroup`` honours it; ``test_isolation.py``'s pair).
+
 Guards (autouse): every test runs in its own ``tmp_path`` as the working directory (what a library writes to
 the working directory, such as MuJoCo's ``MUJOCO_LOG.TXT``, lands there), and subprocesses import the code
 under test (``PYTHONPATH`` starts with the repository); the global RNGs (torch, numpy, ``random``), torch's
@@ -167,6 +174,9 @@ class GlobalState:
 
 def pytest_configure(config):
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))  # set in each pytest-xdist worker
+    if workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -9,9 +9,12 @@ import random
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from conftest import GlobalState, run_config
+
+pytestmark = pytest.mark.xdist_group("test_isolation")  # with -n: one worker, in this order
 
 AT_IMPORT = GlobalState()
 
