@@ -50,9 +50,20 @@ def test_jobs_2_runs_ours_and_the_peer_side_by_side(tmp_path):
 
 
 def test_a_cell_without_the_suites_budget_is_refused(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--suite", "full", "--cells", "ppo/Hopper-v5",
-                           "--json", str(tmp_path / "r.json")], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1 and "have no --suite full budget" in proc.stderr
+    """In this process (the refusal comes before any run): ``main`` raises the SystemExit that prints it and exits
+    with code 1; SIGTERM's handler, which ``main`` sets first, is put back."""
+    import signal
+
+    from benchmarks import run
+
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            run.main(["--suite", "full", "--cells", "ppo/Hopper-v5", "--json", str(tmp_path / "r.json")])
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert isinstance(exit_.value.code, str) and "have no --suite full budget" in exit_.value.code  # exit code 1
+    assert not (tmp_path / "r.json").exists()
 
 
 def test_resume_keeps_saved_runs_and_fills_in_the_missing_ones(tmp_path):
@@ -75,10 +86,12 @@ def test_profile_overhead_prints_both_rows_with_their_ratios():
         assert ours > 0 and plain > 0 and abs(ratio - ours / plain) < 0.005 + ratio * (5e-4 / ours + 5e-4 / plain)
 
 
-def test_profile_rejects_an_unknown_part():
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.breakdown", "nope"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 2 and "unknown parts ['nope']" in proc.stderr
+def test_profile_rejects_an_unknown_part(capsys):
+    from benchmarks import breakdown
+
+    with pytest.raises(SystemExit) as exit_:  # argparse's usage error, in this process: no interpreter to start
+        breakdown.main(["nope"])
+    assert exit_.value.code == 2 and "unknown parts ['nope']" in capsys.readouterr().err
 
 
 def test_ratios_table_medians_and_verdicts():
