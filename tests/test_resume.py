@@ -189,12 +189,15 @@ def resumed_batch(trainer):
 
 @pytest.mark.parametrize("config,frames,stop_after,extra", [
     ("trpo_mountaincar.yaml", 6144, 1, []),  # potential-based shaping and observation normalization
-    ("ppo_pendulum.yaml", 12288, 1, []),  # gSDE's held noise, clipped box actions, minibatches (ReplayBuffer)
+    # gSDE's held noise, clipped box actions, minibatches (ReplayBuffer); 2 of the config's 10 epochs (64
+    # minibatches each) are enough to check that a resume is exact, at a fifth of the updates
+    ("ppo_pendulum.yaml", 12288, 1, ["optim.epochs=2"]),
     ("a2c_mountaincar_continuous.yaml", 2000, 2, []),  # RMSprop, clipped box actions
     ("reinforce_mountaincar_continuous.yaml", 6144, 1, []),  # carried unfinished episodes
     ("ppo_kl_cartpole.yaml", 1536, 2, []),  # adaptive β
     ("a2c_pendulum.yaml", 1280, 7, ["env.normalize_reward=true"]),  # reward normalization's running statistics
-    ("ppo_pendulum.yaml", 12288, 1, ["model.exploration=gaussian", "model.continuous_distribution=tanh_normal"]),
+    ("ppo_pendulum.yaml", 12288, 1, ["model.exploration=gaussian", "model.continuous_distribution=tanh_normal",
+                                     "optim.epochs=2"]),
 ])
 def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_after, extra, tmp_path):
     whole, resumed = whole_and_resumed(CONFIGS / config, [f"collector.total_frames={frames}", *RESUMABLE, *extra],
