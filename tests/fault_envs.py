@@ -2,11 +2,14 @@
 fault_envs:Flaky-v0``): one that raises from its own code once a switch is set, one whose episodes never end.
 
 The switch is an environment variable, read at every step, so a test sets it from outside the code under test
-(worker processes inherit it) and removes it to "fix" the env before resuming.
+and removes it to "fix" the env before resuming; or the env's own kwargs (``env.kwargs.raise_at``,
+``env.kwargs.home_pid``), which reach worker processes and Ray actors with the env's factory whatever
+environment they were started with.
 """
 from __future__ import annotations
 
 import os
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -20,12 +23,22 @@ class EnvBug(RuntimeError):
 
 class Flaky(gym.Env):
     """A random walk on [-1, 1] (action 1 right, 0 left; reward 1 for each step inside, the episode ends when it
-    leaves) that raises :class:`EnvBug` from :meth:`_physics` at its ``$PG_TORCHRL_FAULT_RAISE_AT``-th step."""
+    leaves) that raises :class:`EnvBug` from :meth:`_physics` at its ``raise_at``-th step (else
+    ``$PG_TORCHRL_FAULT_RAISE_AT``). While it is built in any process but ``home_pid`` (the training process:
+    its env builds, its workers' do not), :meth:`_load_assets` raises :class:`EnvBug` (``away="raise"``) or
+    takes a minute (``away="hang"``)."""
 
-    def __init__(self):
+    def __init__(self, raise_at: int | None = None, home_pid: int | None = None, away: str = "raise"):
         self.observation_space = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
         self.action_space = gym.spaces.Discrete(2)
-        self.x, self.steps = 0.0, 0
+        self.x, self.steps, self.raise_at = 0.0, 0, raise_at
+        if home_pid is not None and os.getpid() != home_pid:
+            self._load_assets(away)
+
+    def _load_assets(self, away: str) -> None:
+        if away == "hang":
+            time.sleep(60)
+        raise EnvBug(f"the assets are not there in process {os.getpid()}")
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -39,7 +52,7 @@ class Flaky(gym.Env):
         return self._obs(), 1.0, terminated, False, {}
 
     def _physics(self, action: int) -> None:
-        limit = os.environ.get(RAISE_AT)
+        limit = self.raise_at if self.raise_at is not None else os.environ.get(RAISE_AT)
         if limit is not None and self.steps >= int(limit):
             raise EnvBug(f"the physics diverged at step {self.steps}")
         self.x += 0.1 * (1 if action == 1 else -1) + float(self.np_random.normal(0.0, 0.05))

@@ -5,9 +5,11 @@ checkpoint loadable with finite weights, no hang, no process left, and a resume 
 cause is gone."""
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import os
+import re
 import threading
 import time
 from pathlib import Path
@@ -18,6 +20,7 @@ import torch
 from tensordict import TensorDict
 
 import fault_envs
+from conftest import install_hint
 from pg_torchrl.app import cli
 from pg_torchrl.app.checkpoint import load_checkpoint
 from pg_torchrl.data import FinishedEpisodes
@@ -164,7 +167,21 @@ def test_finished_episodes_bound_their_carry():
 
 
 def _workers(me: psutil.Process) -> list[psutil.Process]:
-    return [c for c in me.children(recursive=True) if "resource_tracker" not in " ".join(c.cmdline())]
+    """The worker processes below this one: not multiprocessing's helpers, its resource tracker and the
+    forkserver the workers start from (they stay until this process exits; the workers, forked from the
+    forkserver, share its command line)."""
+    workers = []
+    for child in me.children(recursive=True):
+        with contextlib.suppress(psutil.NoSuchProcess):
+            command = " ".join(child.cmdline())
+            server = "multiprocessing.forkserver" in command and child.ppid() == me.pid
+            if not (server or "multiprocessing.resource_tracker" in command):
+                workers.append(child)
+    return workers
+
+
+def _gone(pids) -> bool:
+    return all(not psutil.pid_exists(p) or psutil.Process(p).status() == psutil.STATUS_ZOMBIE for p in pids)
 
 
 def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
@@ -187,7 +204,6 @@ def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
     assert time.monotonic() - start < 5
 
 
-@pytest.mark.slow  # two starts of two worker processes: ~2 min on this 2-core machine
 def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_path, capsys):
     me = psutil.Process()
     before = {c.pid for c in _workers(me)}
@@ -210,8 +226,7 @@ def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_p
     line = _error_line(capsys.readouterr().err)
     assert "collector worker " in line and "was killed by SIGKILL" in line, line
     assert " (iteration " in line and f"pg-torchrl resume {ckpt}" in line, line
-    assert all(not psutil.pid_exists(p) or psutil.Process(p).status() == psutil.STATUS_ZOMBIE
-               for p in killed["pids"])
+    assert _gone(killed["pids"])
     assert {c.pid for c in _workers(me)} <= before
     frames = load_checkpoint(ckpt)["frames"]
     _assert_good_checkpoint(ckpt, frames)
@@ -220,11 +235,10 @@ def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_p
     assert math.isfinite(load_checkpoint(ckpt)["history"]["eval_return"][-1])
 
 
-@pytest.mark.slow  # a start of two worker processes: ~1 min on this 2-core machine
-def test_an_env_error_in_a_worker_shows_its_traceback_and_names_the_worker(tmp_path, monkeypatch, capfd):
-    monkeypatch.setenv(fault_envs.RAISE_AT, "40")  # worker processes inherit it: iteration 3 of 16 steps an env
-    run = ["env.id=fault_envs:Flaky-v0", "collector.num_workers=2", "env.num_envs=2", "collector.frames_per_batch=64",
-           "collector.total_frames=640", "logger.checkpoint_interval=2"]
+def test_an_env_error_in_a_worker_shows_its_traceback_and_names_the_worker(tmp_path, capfd):
+    # the env's kwargs reach the workers with its factory: iteration 3 of 16 steps an env
+    run = ["env.id=fault_envs:Flaky-v0", "env.kwargs.raise_at=40", "collector.num_workers=2", "env.num_envs=2",
+           "collector.frames_per_batch=64", "collector.total_frames=640", "logger.checkpoint_interval=2"]
     me = psutil.Process()
     before = {c.pid for c in _workers(me)}
     assert _train(tmp_path, "ppo_cartpole.yaml", *run) == 4
@@ -235,3 +249,154 @@ def test_an_env_error_in_a_worker_shows_its_traceback_and_names_the_worker(tmp_p
     assert "(iteration 2, 128 frames)" in line, line
     assert {c.pid for c in _workers(me)} <= before
     _assert_good_checkpoint(tmp_path / "run" / "checkpoint.pt", 128)
+
+
+WORKERS = ["env.id=fault_envs:Flaky-v0", "collector.num_workers=2", "env.num_envs=2", "collector.frames_per_batch=64",
+           "collector.total_frames=640"]
+
+
+def test_an_env_that_cannot_be_built_in_a_worker_is_its_traceback_then_one_line(tmp_path, capfd):
+    """The env's constructor raises in the worker processes only (the training process builds it): the
+    workers print the env's own traceback, the run names the worker and ends with exit code 4 before any
+    batch, and no worker is left."""
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    start = time.monotonic()
+    assert _train(tmp_path, "ppo_cartpole.yaml", *WORKERS, f"env.kwargs.home_pid={os.getpid()}") == 4
+    err = capfd.readouterr().err
+    line = _error_line(err)
+    assert re.search(r"error: collector worker [01] \(pid \d+\) exited with code 1 while starting \(it raised: "
+                     r"its traceback is above\); stopped after iteration 0 \(0 frames\); no checkpoint was saved",
+                     line), line
+    assert "Traceback (the env's code; most recent call last)" in err and "in _load_assets" in err, err
+    assert "EnvBug: the assets are not there in process" in err
+    assert "torchrl" not in err.replace(line, ""), err  # the env's frames only, no TorchRL traceback
+    assert {c.pid for c in _workers(me)} <= before
+    assert time.monotonic() - start < 60
+
+
+def test_a_worker_killed_while_starting_ends_the_run_at_once_naming_it(tmp_path, capsys):
+    """Both workers take a minute to build their envs; the second one is killed meanwhile. TorchRL waits for
+    worker 0 first (it would wait a minute, forever for one that hangs): the run ends within seconds of the
+    kill, names worker 1 and its signal, and leaves neither worker behind."""
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    killed: dict = {}
+
+    def kill_the_second_worker():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            workers = sorted((c for c in _workers(me) if c.pid not in before), key=lambda c: c.pid)
+            if len(workers) == 2:
+                time.sleep(0.5)  # both are starting
+                killed.update(pids=[w.pid for w in workers], at=time.monotonic())
+                os.kill(workers[1].pid, 9)
+                return
+            time.sleep(0.05)
+
+    threading.Thread(target=kill_the_second_worker, daemon=True).start()
+    assert _train(tmp_path, "ppo_cartpole.yaml", *WORKERS, f"env.kwargs.home_pid={os.getpid()}",
+                  "env.kwargs.away=hang") == 4
+    assert time.monotonic() - killed["at"] < 15
+    line = _error_line(capsys.readouterr().err)
+    assert f"error: collector worker 1 (pid {killed['pids'][1]}) was killed by SIGKILL while starting" in line, line
+    assert _gone(killed["pids"]) and {c.pid for c in _workers(me)} <= before
+
+
+# -- Ray actors (collector.backend=ray): each run starts a local Ray, ~30-60 s here -------------------------------
+
+RAY = ["env.id=fault_envs:Flaky-v0", "collector.backend=ray", "collector.num_workers=2", "env.num_envs=2",
+       "collector.frames_per_batch=64", "logger.checkpoint_interval=2"]
+
+
+@pytest.fixture
+def ray(monkeypatch):
+    """Ray, its actors able to import this directory's env modules (``fault_envs``): they import what the
+    PYTHONPATH that the run's Ray starts with names, not pytest's sys.path."""
+    ray = pytest.importorskip("ray", reason=install_hint("ray", "ray"))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    return ray
+
+
+def _ray_actor_pids(ray) -> list[int]:
+    """The pids of the collector's live Ray actors, from Ray's actor table (its state API needs the dashboard,
+    which a run does not start)."""
+    from ray._private import state
+
+    return sorted(a["Pid"] for a in state.actors().values()
+                  if a["State"] == "ALIVE" and "Collector" in a["ActorClassName"])
+
+
+def _ray_left(me: psutil.Process, before: set[int], timeout: float = 20.0) -> list[str]:
+    """The processes below this one that Ray started and that are still there ``timeout`` s after the run."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = [" ".join(c.cmdline())[:80] for c in _workers(me)
+                if c.pid not in before and c.status() != psutil.STATUS_ZOMBIE]
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.2)
+
+
+@pytest.mark.slow  # a local Ray: ~40 s
+def test_an_env_error_in_a_ray_actor_shows_its_traceback_then_one_line(tmp_path, capfd, ray):
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    assert _train(tmp_path, "ppo_cartpole.yaml", *RAY, "env.kwargs.raise_at=40", "collector.total_frames=640") == 3
+    err = capfd.readouterr().err
+    line = _error_line(err)
+    assert re.search(r"error: fault_envs:Flaky-v0 raised EnvBug: the physics diverged at step 40 in the collector's "
+                     r"Ray actor \(pid \d+\) while collecting iteration 3; stopped after iteration 2 \(128 frames\)",
+                     line), line
+    assert "(iteration 2, 128 frames)" in line, line
+    tb = err[err.index("Traceback (the env's code; most recent call last):"):err.index(line)]
+    assert "in _physics" in tb and "fault_envs.EnvBug: the physics diverged at step 40" in tb, tb
+    assert "torchrl" not in tb and "ray" not in tb.replace("Traceback", ""), tb  # the env's frames only
+    assert not ray.is_initialized() and _ray_left(me, before) == []
+    _assert_good_checkpoint(tmp_path / "run" / "checkpoint.pt", 128)
+
+
+@pytest.mark.slow  # a local Ray: ~40 s
+def test_an_env_that_cannot_be_built_in_a_ray_actor_is_its_traceback_then_one_line(tmp_path, capfd, ray):
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    assert _train(tmp_path, "ppo_cartpole.yaml", *RAY, f"env.kwargs.home_pid={os.getpid()}",
+                  "collector.total_frames=640") == 3
+    err = capfd.readouterr().err
+    line = _error_line(err)
+    assert re.search(r"error: fault_envs:Flaky-v0 raised EnvBug: the assets are not there in process \d+ in the "
+                     r"collector's Ray actor \w+ \(pid \d+\) while starting; stopped after iteration 0", line), line
+    tb = err[err.index("Traceback (the env's code; most recent call last):"):err.index(line)]
+    assert "in _load_assets" in tb and "torchrl" not in tb, tb
+    assert not ray.is_initialized() and _ray_left(me, before) == []
+
+
+@pytest.mark.slow  # two starts of a local Ray: ~90 s
+def test_a_killed_ray_actor_ends_the_run_within_seconds_and_the_checkpoint_resumes(tmp_path, capsys, ray):
+    me = psutil.Process()
+    before = {c.pid for c in _workers(me)}
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    killed: dict = {}
+
+    def kill_an_actor():  # once the first checkpoint is on disk
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and not ckpt.exists():
+            time.sleep(0.1)
+        pids = _ray_actor_pids(ray)
+        killed.update(pids=pids, at=time.monotonic())
+        os.kill(pids[0], 9)
+
+    threading.Thread(target=kill_an_actor, daemon=True).start()
+    assert _train(tmp_path, "ppo_cartpole.yaml", *RAY, "collector.total_frames=64000") == 4
+    assert time.monotonic() - killed["at"] < 30
+    line = _error_line(capsys.readouterr().err)
+    assert re.search(rf"error: the collector's Ray actor \w+ \(pid {killed['pids'][0]}\) died while (collecting "
+                     r"iteration \d+|its weights were sent after iteration \d+): its process ended without an "
+                     r"error of its own \(killed, out of memory or crashed", line), line
+    assert f"pg-torchrl resume {ckpt}" in line, line
+    assert not ray.is_initialized() and _ray_left(me, before) == [] and _gone(killed["pids"])
+    frames = load_checkpoint(ckpt)["frames"]
+    _assert_good_checkpoint(ckpt, frames)
+    assert cli.main(["resume", str(ckpt), f"collector.total_frames={frames + 128}"]) == 0
+    assert load_checkpoint(ckpt)["frames"] == frames + 128
+    assert not ray.is_initialized() and _ray_left(me, before) == []

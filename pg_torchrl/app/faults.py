@@ -3,10 +3,10 @@ the cause and where it happened, and the checkpoint it can resume from; nothing 
 
 | fault | what the run does | exit code (``pg-torchrl``) |
 |---|---|---|
-| the env raises (in this process) | stops; the env's own traceback, then the line | 3 |
+| the env raises (here, or in a Ray actor: a step or its constructor) | stops; the env's traceback, then the line | 3 |
 | an episode never ends (critic-free REINFORCE) | stops once it holds ``max_episode_steps`` steps | 3 |
 | the env returns a NaN / infinite observation or reward | stops before the policy sees it, naming key, env, step | 3 |
-| a worker process / Ray actor dies or stalls | stops within seconds; the other workers shut down | 4 |
+| a worker process / Ray actor dies or stalls (also while starting) | stops within seconds; the others shut down | 4 |
 | a checkpoint, log, config or figure cannot be written | stops; no temporary file is left | 5 |
 
 The last checkpoint on disk stays as it was: a fault never writes one (the state may be halfway through an
@@ -14,24 +14,30 @@ iteration). Worker processes are watched by a thread while the run goes on: Torc
 ``MultiSyncCollector`` notices a dead worker only between two batches (a weight update waits up to
 ``WEIGHT_SYNC_TIMEOUT`` for its acknowledgement first, 60 s or more), so the watch polls the workers every
 :data:`POLL_SECONDS` and interrupts the training thread with ``SIGUSR2`` when one has died, or when no batch
-has come for :data:`STALL_FACTOR` × the slowest batch so far (at least :data:`STALL_MIN_SECONDS`).
+has come for :data:`STALL_FACTOR` × the slowest batch so far (at least :data:`STALL_MIN_SECONDS`). While
+the workers start (TorchRL's constructor waits for each in turn to build its envs and report, so a worker that
+dies then is noticed only once the ones before it are ready, or never when one of them hangs), the same watch
+polls the worker processes this process starts (:func:`starting`) and kills the others when one dies.
 """
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
+import re
 import signal
 import sys
 import threading
 import time
 import traceback
-from pathlib import Path
 
 from pg_torchrl.app._io import WriteError
+from pg_torchrl.app.tracebacks import env_traceback, env_traceback_text, raised_in
 
 __all__ = ["RunFault", "EnvFailed", "NonFiniteData", "EpisodeNeverEnds", "WorkerDied", "WriteFailed", "episode_limit",
-           "reported", "watched", "shutdown", "report"]
+           "reported", "starting", "watched", "synced", "shutdown", "report"]
 
 POLL_SECONDS = 0.25
+START_POLL_SECONDS = 0.05  # while workers start: a process that has exited is no longer among the children
 STALL_FACTOR, STALL_MIN_SECONDS = 20.0, 120.0
 _WAKE = signal.SIGUSR2
 
@@ -43,11 +49,12 @@ class RunFault(Exception):
 
 
 class EnvFailed(RunFault):
-    """The env raised while collecting; ``error`` is its exception (its traceback is the user's to see)."""
+    """The env raised while collecting; ``error`` is its exception (its traceback is the user's to see);
+    ``traceback``: the text of that traceback where it was raised in another process (a Ray actor)."""
 
-    def __init__(self, message: str, error: BaseException):
+    def __init__(self, message: str, error: BaseException, traceback: str | None = None):
         super().__init__(message)
-        self.error = error
+        self.error, self.traceback = error, traceback
 
 
 class NonFiniteData(RunFault):
@@ -137,6 +144,50 @@ def _flush(trainer) -> None:
         logs.flush(trainer.logger)
 
 
+@contextlib.contextmanager
+def starting(trainer):
+    """Around starting the collector: a worker process that dies while it starts (its env raised in its
+    constructor, it was killed, it ran out of memory) becomes :class:`WorkerDied` naming it and its exit
+    code or signal, at once (see the module docstring); any other error of the start names the workers'
+    failure in one line. On a fault every worker process started meanwhile is killed and reaped."""
+    if trainer.in_process:
+        yield
+        return
+    if trainer.cfg.collector.backend == "ray":
+        import ray
+
+        ours = not ray.is_initialized()
+        try:
+            yield
+        except Exception as err:
+            fault = err if isinstance(err, RunFault) else _ray_fault(err, trainer, " while starting")
+            # the half-built RayCollector in the traceback's frames kills its actors once they let it go (at
+            # exit, after Ray's shutdown, that would start a new Ray); then the Ray it started goes
+            traceback.clear_frames(err.__traceback__)
+            if ours:
+                ray.shutdown()
+            raise fault from None
+        return
+    watch = _Watch((), starting=True)
+    started = False
+    try:
+        with watch:
+            try:
+                yield
+                started = True
+            except RunFault:
+                raise
+            except Exception as err:
+                cause = watch.cause or watch.dead()
+                if cause is None:
+                    cause = (f"the collector's worker processes failed to start ({type(err).__name__}: "
+                             f"{_first_line(err)})")
+                raise WorkerDied(cause) from err
+    finally:
+        if not started:
+            _reap(watch.procs)
+
+
 def watched(collector, trainer):
     """The collector's batches, watched: an exception while collecting becomes :class:`EnvFailed` (in this
     process) or :class:`WorkerDied` (a worker or actor), and worker processes are watched while the run goes
@@ -160,32 +211,72 @@ def watched(collector, trainer):
             yield batch
 
 
-def _collection_fault(err: Exception, watch: "_Watch", trainer) -> Exception:
+def synced(collector, trainer) -> None:
+    """``collector.update_policy_weights_()``, where a worker or Ray actor that died meanwhile (the weights
+    wait for each one's acknowledgement) is a fault as it is while collecting."""
+    try:
+        collector.update_policy_weights_()
+    except RunFault:
+        raise
+    except Exception as err:
+        if trainer.in_process:
+            raise
+        watch = _Watch(getattr(collector, "procs", None) or ())
+        raise _collection_fault(err, watch, trainer, f" while its weights were sent after iteration "
+                                                      f"{trainer.iteration + 1}") from err
+
+
+def _collection_fault(err: Exception, watch: "_Watch", trainer, when: str | None = None) -> Exception:
     dead = watch.cause or watch.dead()  # the watch's own finding: TorchRL may have closed the workers since
     if dead:
         return WorkerDied(dead)
-    first = (str(err).strip().splitlines() or [""])[0][:300]
     if trainer.cfg.collector.backend == "ray":
-        if "Actor" in type(err).__name__ or "actor" in first.lower():
-            return WorkerDied(f"a Ray actor of the collector died ({type(err).__name__}: {first})")
-        return EnvFailed(f"a Ray actor's env raised {type(err).__name__}: {first}", err)
+        return _ray_fault(err, trainer, when or f" while collecting iteration {trainer.iteration + 1}")
+    first = _first_line(err)
     if trainer.in_process:
         return EnvFailed(f"the env ({trainer.cfg.env.id or type(trainer.env).__name__}) raised "
                          f"{type(err).__name__}: {first} while collecting iteration {trainer.iteration + 1}", err)
     return WorkerDied(f"the collector's worker processes failed ({type(err).__name__}: {first})")
 
 
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [""])[0][:300]
+
+
+def _ray_fault(err: Exception, trainer, when: str) -> RunFault:
+    """A Ray error of the collector as a fault: the env's exception in an actor (raised by a step, or by
+    its constructor, which ends the actor) is :class:`EnvFailed` with the actor's traceback; an actor whose
+    process died is :class:`WorkerDied`."""
+    from ray.exceptions import RayActorError, RayTaskError
+
+    env, text = trainer.cfg.env.id or "the env", str(err)  # Ray's text: the actor's header and traceback
+    pid = re.search(r"^\s*pid: (\d+)$", text, re.MULTILINE) or re.search(r"\bpid=(\d+)", text)
+    if isinstance(err, RayTaskError):  # the env raised in an actor's task: the actor goes on
+        cause = err.cause if err.cause is not None else err
+        return EnvFailed(f"{env} raised {type(cause).__name__}: {_first_line(cause)} in the collector's Ray "
+                         f"actor" + (f" (pid {pid[1]})" if pid else "") + when, cause, text)
+    if isinstance(err, RayActorError):
+        actor = f"the collector's Ray actor {err.actor_id}" + (f" (pid {pid[1]})" if pid else "")
+        if err.actor_init_failed:  # its constructor (the env's factory) raised: the text holds its traceback
+            return EnvFailed(f"{env} raised {raised_in(text) or _first_line(err)} in {actor}{when}", err, text)
+        return WorkerDied(f"{actor} died{when}: its process ended without an error of its own (killed, out "
+                          f"of memory or crashed: Ray does not say which)")
+    return WorkerDied(f"the collector's Ray actors failed{when} ({type(err).__name__}: {_first_line(err)})")
+
+
 class _Watch:
     """Polls worker processes from a thread; on a death or a stall, wakes the training thread with an
-    exception (a signal handler raising :class:`WorkerDied`)."""
+    exception (a signal handler raising :class:`WorkerDied`). ``starting``: the processes are those this
+    process starts while the watch runs (multiprocessing's children), in the order they were started."""
 
-    def __init__(self, procs):
-        self.procs, self.cause, self.armed = procs, None, False
+    def __init__(self, procs, *, starting: bool = False):
+        self.procs, self.cause, self.armed, self.starting = list(procs), None, False, starting
+        self._before = set(multiprocessing.active_children()) if starting else set()
         self.waiting_since, self.slowest, self.batches = None, 0.0, 0
         self._stop = threading.Event()
 
     def __enter__(self):
-        if not self.procs or threading.current_thread() is not threading.main_thread():
+        if not (self.procs or self.starting) or threading.current_thread() is not threading.main_thread():
             return self
         self._previous = signal.signal(_WAKE, self._raise)
         self.armed = True
@@ -212,18 +303,28 @@ class _Watch:
                 self.slowest = max(self.slowest, seconds)
             self.batches += 1
 
+    def _discover(self) -> None:
+        # multiprocessing's children that are alive: a worker is seen if it lives for START_POLL_SECONDS (a
+        # worker whose env failed waits that long before it exits); pids grow with the start order
+        if self.starting:
+            known = self._before | set(self.procs)
+            self.procs.extend(sorted((p for p in multiprocessing.active_children() if p not in known),
+                                     key=lambda p: p.pid or 0))
+
     def dead(self) -> str | None:
+        self._discover()
+        when = " while starting" if self.starting else ""
         for i, proc in enumerate(self.procs):
             try:
                 code = proc.exitcode
             except ValueError:  # closed by TorchRL after it found another one dead
                 continue
             if code is not None:
-                return f"collector worker {i} (pid {proc.pid}) {_exit_reason(code)}"
+                return f"collector worker {i} (pid {proc.pid}) {_exit_reason(code, when)}"
         return None
 
     def _poll(self) -> None:
-        while not self._stop.wait(POLL_SECONDS):
+        while not self._stop.wait(START_POLL_SECONDS if self.starting else POLL_SECONDS):
             cause = self.dead()
             since = self.waiting_since
             limit = max(STALL_MIN_SECONDS, STALL_FACTOR * self.slowest)
@@ -238,18 +339,20 @@ class _Watch:
     def _raise(self, signum, frame):
         if self.armed and self.cause is not None:
             self.armed = False  # once: the shutdown that follows must not be interrupted
+            if self.starting:  # the others have nothing to save: TorchRL would wait for each to answer first
+                _reap(self.procs, join=False)
             raise WorkerDied(self.cause)
 
 
-def _exit_reason(code: int) -> str:
+def _exit_reason(code: int, when: str = "") -> str:
     if code < 0:
         try:
             name = signal.Signals(-code).name
         except ValueError:
             name = f"signal {-code}"
         hint = " (out of memory, or kill -9)" if -code == signal.SIGKILL else ""
-        return f"was killed by {name}{hint}"
-    return f"exited with code {code}" + (" (it raised: its traceback is above)" if code == 1 else "")
+        return f"was killed by {name}{when}{hint}"
+    return f"exited with code {code}{when}" + (" (it raised: its traceback is above)" if code == 1 else "")
 
 
 def shutdown(collector) -> None:
@@ -263,38 +366,24 @@ def shutdown(collector) -> None:
         if not procs:
             raise
     finally:
-        for proc in procs:
-            with contextlib.suppress(ValueError, OSError, AttributeError):
-                if proc.exitcode is None:
-                    proc.kill()
+        _reap(procs)
+
+
+def _reap(procs, *, join: bool = True) -> None:
+    """Kill the processes of ``procs`` still alive; ``join``: and wait for each (5 s at most)."""
+    for proc in procs:
+        with contextlib.suppress(ValueError, OSError, AttributeError):
+            if proc.exitcode is None:
+                proc.kill()
+            if join:
                 proc.join(timeout=5)
-
-
-_STDLIB = str(Path(traceback.__file__).parent)
-_PACKAGES = ("torch", "torchrl", "tensordict", "gymnasium", "numpy", "pg_torchrl")
-
-
-def _is_library(filename: str) -> bool:
-    """A frame of Python's, of the stack's (torch, TorchRL, gymnasium, ...) or of pg_torchrl."""
-    parts = Path(filename).parts
-    if any(p in parts for p in _PACKAGES):
-        return True
-    return filename.startswith(_STDLIB) and not {"site-packages", "dist-packages"} & set(parts)
-
-
-def env_traceback(error: BaseException) -> str:
-    """The traceback of ``error`` from the env's own code: the frames in TorchRL, gymnasium, torch and
-    pg_torchrl left out (all of them when every frame is there)."""
-    frames = traceback.extract_tb(error.__traceback__)
-    own = [f for f in frames if not _is_library(f.filename)]
-    lines = ["Traceback (the env's code; most recent call last):\n", *traceback.format_list(own or frames)]
-    return "".join(lines + traceback.format_exception_only(type(error), error))
 
 
 def report(err: RunFault) -> int:
     """Print ``err`` for the command line (the env's traceback first, for an env error) and return its
     exit code."""
     if isinstance(err, EnvFailed):
-        print(env_traceback(err.error), end="", file=sys.stderr)
+        text = env_traceback(err.error) if err.traceback is None else env_traceback_text(err.traceback)
+        print(text, end="", file=sys.stderr)
     print(f"error: {err}", file=sys.stderr)
     return err.exit_code

@@ -179,9 +179,10 @@ def _run(t: Trainer) -> dict:
         t.update.start()  # the collector resets the envs: carried episodes can never finish
     t.env_restored = False
     rng = GlobalRNGState().state_dict()  # building the collector runs the policy once: not part of the run
-    collector = make_collector(cfg, t.env, t.actor, frames=t.frames,
-                               total_frames=max(remaining, cfg.collector.frames_per_batch),
-                               make_worker_env=t.parts.make_worker_env)
+    with faults.starting(t):  # a worker that dies while it starts: one line naming it, no worker left
+        collector = make_collector(cfg, t.env, t.actor, frames=t.frames,
+                                   total_frames=max(remaining, cfg.collector.frames_per_batch),
+                                   make_worker_env=t.parts.make_worker_env)
     GlobalRNGState().load_state_dict(rng)
     # with workers, reward normalization runs here, on each batch (its statistics stay in the checkpoint)
     batch_reward_norm = None if t.in_process else t.parts.reward_norm
@@ -213,7 +214,7 @@ def _run(t: Trainer) -> dict:
                 logs_ = t.update(batch)
                 reset_exploration_noise(t.actor)
                 if sync_weights:
-                    collector.update_policy_weights_()
+                    faults.synced(collector, t)  # a worker or actor that died meanwhile: one line, as above
                 t.iteration, t.frames = t.iteration + 1, t.frames + n
                 now = time.perf_counter()
                 update_seconds += now - t_update
