@@ -181,7 +181,12 @@ def _workers(me: psutil.Process) -> list[psutil.Process]:
 
 
 def _gone(pids) -> bool:
-    return all(not psutil.pid_exists(p) or psutil.Process(p).status() == psutil.STATUS_ZOMBIE for p in pids)
+    """No process of ``pids`` is running (a zombie is not)."""
+    for pid in pids:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                return False
+    return True
 
 
 def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
@@ -198,6 +203,31 @@ def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
         with pytest.raises(faults.WorkerDied, match=r"collector worker 0 \(pid \d+\) was killed by SIGKILL"):
             with faults._Watch([worker]):
                 queue.get()  # nothing will ever come
+    finally:
+        worker.kill()
+        worker.join()
+    assert time.monotonic() - start < 5
+
+
+def test_the_watch_wakes_the_wait_again_when_its_first_exception_was_swallowed():
+    """TorchRL's weight update waits for each worker's acknowledgement, catching any exception and going on
+    with the next wait (60 s for a dead worker): the watch wakes the training thread until its exception gets
+    out."""
+    import multiprocessing
+
+    from pg_torchrl.app import faults
+
+    ctx = multiprocessing.get_context("fork")
+    worker, queue = ctx.Process(target=time.sleep, args=(60,), daemon=True), ctx.Queue()
+    worker.start()
+    threading.Timer(0.5, os.kill, (worker.pid, 9)).start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(faults.WorkerDied, match=r"collector worker 0 \(pid \d+\) was killed by SIGKILL"):
+            with faults._Watch([worker]):
+                with contextlib.suppress(Exception):  # the first one, swallowed
+                    queue.get(timeout=20)
+                queue.get(timeout=20)
     finally:
         worker.kill()
         worker.join()
@@ -331,8 +361,11 @@ def _ray_left(me: psutil.Process, before: set[int], timeout: float = 20.0) -> li
     """The processes below this one that Ray started and that are still there ``timeout`` s after the run."""
     deadline = time.monotonic() + timeout
     while True:
-        left = [" ".join(c.cmdline())[:80] for c in _workers(me)
-                if c.pid not in before and c.status() != psutil.STATUS_ZOMBIE]
+        left = []
+        for child in _workers(me):
+            with contextlib.suppress(psutil.NoSuchProcess):
+                if child.pid not in before and child.status() != psutil.STATUS_ZOMBIE:
+                    left.append(" ".join(child.cmdline())[:80])
         if not left or time.monotonic() > deadline:
             return left
         time.sleep(0.2)

@@ -40,6 +40,7 @@ POLL_SECONDS = 0.25
 START_POLL_SECONDS = 0.05  # while workers start: a process that has exited is no longer among the children
 STALL_FACTOR, STALL_MIN_SECONDS = 20.0, 120.0
 _WAKE = signal.SIGUSR2
+_ARMED: set = set()  # the watches whose signal handler is installed
 
 
 class RunFault(Exception):
@@ -280,13 +281,15 @@ class _Watch:
             return self
         self._previous = signal.signal(_WAKE, self._raise)
         self.armed = True
+        _ARMED.add(self)
         self._thread = threading.Thread(target=self._poll, name="pg_torchrl-worker-watch", daemon=True)
         self._thread.start()
         return self
 
     def __exit__(self, *exc):
-        if self.armed:
+        if self in _ARMED:
             self.armed = False
+            _ARMED.discard(self)
             self._stop.set()
             self._thread.join()
             signal.signal(_WAKE, self._previous)
@@ -333,12 +336,17 @@ class _Watch:
                          f"slowest batch so far, {self.slowest:.1f} s): a worker is stuck")
             if cause is not None:
                 self.cause = cause
-                signal.pthread_kill(threading.main_thread().ident, _WAKE)
+                break
+        # until the exception leaves the watched code (its exit disarms the watch, before the shutdown): TorchRL
+        # swallows it in places (a weight update's wait for each worker's acknowledgement catches any exception
+        # and waits for the next, up to 60 s for a dead one)
+        while self.armed:
+            signal.pthread_kill(threading.main_thread().ident, _WAKE)
+            if self._stop.wait(POLL_SECONDS):
                 return
 
     def _raise(self, signum, frame):
         if self.armed and self.cause is not None:
-            self.armed = False  # once: the shutdown that follows must not be interrupted
             if self.starting:  # the others have nothing to save: TorchRL would wait for each to answer first
                 _reap(self.procs, join=False)
             raise WorkerDied(self.cause)
@@ -360,6 +368,8 @@ def shutdown(collector) -> None:
     left behind, also when a worker died and the shutdown could not talk to it."""
 
     procs = list(getattr(collector, "procs", None) or ())
+    for watch in list(_ARMED):  # a fault's exception has left the watched code: the shutdown goes uninterrupted
+        watch.armed = False
     try:
         collector.shutdown()
     except Exception:
