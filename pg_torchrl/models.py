@@ -84,7 +84,9 @@ class PolicyActor(ProbabilisticActor):
         out = params_module.module(*(tensordict.get(k) for k in params_module.in_keys))
         for key, value in zip(params_module.out_keys, out if isinstance(out, tuple) else (out,)):
             tensordict.set(key, value)
-        fast = _fast_sampler(prob) if not torch.is_grad_enabled() else None
+        if "_sampler" not in self.__dict__:  # decided once: the distribution and its bounds are fixed
+            self.__dict__["_sampler"] = _fast_sampler(prob)
+        fast = self.__dict__["_sampler"] if not torch.is_grad_enabled() else None
         if fast is not None:
             sample, log_prob = fast(**{name: tensordict.get(key) for name, key in zip(prob.dist_keys, prob.in_keys)})
         else:
