@@ -133,22 +133,26 @@ def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     assert all(lrs == [lr0, lr0] for a, lrs in seen if not a)
 
 
-def _compiled_pair(make_update, data, schedule_step):
-    """Run ``make_update``'s rule eagerly and compiled (a counting backend that runs the graphs eagerly) from
-    the same networks on the same batches; returns both runs' logs and the counter."""
+def _compiled_pair(build, n_batches=3):
+    """``build(actor, critic)``'s update rule run eagerly and compiled (a counting backend that runs the graphs
+    eagerly), each from the same initial networks on the same CartPole batches; returns both runs' logs and the
+    counter."""
     from torch._dynamo.testing import CompileCounter
 
-    out = []
-    counter = CompileCounter()
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(make_env("CartPole-v1", 4, seed=0))
+    data = batches(n_batches, actor)
+    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+    counter, out = CompileCounter(), []
     for compiled in (False, True):
+        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
         torch.manual_seed(0)
-        update = make_update()
+        update = build(actor, critic)
         if compiled:
             torch._dynamo.reset()
             update.compile(backend=counter)
         runs = []
         for i, b in enumerate(data):
-            schedule_step(update, i)
             torch.manual_seed(i)
             runs.append(update(b.clone()))
         out.append(runs)
@@ -157,17 +161,8 @@ def _compiled_pair(make_update, data, schedule_step):
 
 
 def test_a_compiled_ppo_update_matches_the_eager_one_and_its_schedules_recompile_nothing():
-    env = make_env("CartPole-v1", 4, seed=0)
-    torch.manual_seed(0)
-    actor, critic = make_actor_critic(env)
-    data = batches(3, actor)
-    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
-
-    def make():
-        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
-        return ppo(actor, critic, clip_epsilon=lambda i: 0.2 * (1 - i / 3))  # ε annealed: a new value per batch
-
-    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    eager, compiled, counter = _compiled_pair(  # ε annealed: a new value per batch
+        lambda actor, critic: ppo(actor, critic, clip_epsilon=lambda i: 0.2 * (1 - i / 3)))
     for e, c in zip(eager, compiled):
         assert e.keys() == c.keys()
         for k in e:
@@ -181,20 +176,13 @@ def test_a_compiled_kl_penalty_update_does_not_recompile_when_beta_adapts():
     from pg_torchrl.objectives import KLPenaltyLoss
     from pg_torchrl.updates import KLPenaltyUpdate
 
-    env = make_env("CartPole-v1", 4, seed=0)
-    torch.manual_seed(0)
-    actor, critic = make_actor_critic(env)
-    data = batches(3, actor)
-    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
-
-    def make():
-        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+    def make(actor, critic):
         loss = KLPenaltyLoss(actor, critic, beta=1.0)
         loss.make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
         return KLPenaltyUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-3), epochs=2, num_minibatches=4,
                                target_kl=1e-6)  # d ≫ target: β doubles after every batch
 
-    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    eager, compiled, counter = _compiled_pair(make)
     assert [r["kl_penalty/beta"] for r in compiled] == [r["kl_penalty/beta"] for r in eager] == [2.0, 4.0, 8.0]
     for e, c in zip(eager, compiled):
         assert c["train/loss_objective"] == pytest.approx(e["train/loss_objective"], rel=1e-5, abs=1e-6)
@@ -203,19 +191,12 @@ def test_a_compiled_kl_penalty_update_does_not_recompile_when_beta_adapts():
 
 
 def test_a_compiled_trpo_update_compiles_the_critic_fit_only_and_matches_the_eager_one():
-    env = make_env("CartPole-v1", 4, seed=0)
-    torch.manual_seed(0)
-    actor, critic = make_actor_critic(env)
-    data = batches(2, actor)
-    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
-
-    def make():
-        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+    def make(actor, critic):
         loss = TRPOLoss(actor, critic).make_value_estimator(
             GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
         return TRPOUpdate(loss, torch.optim.Adam(critic.parameters(), lr=1e-3), epochs=2, num_minibatches=2)
 
-    eager, compiled, counter = _compiled_pair(make, data, lambda update, i: None)
+    eager, compiled, counter = _compiled_pair(make, n_batches=2)
     for e, c in zip(eager, compiled):
         for k in ("trpo/kl", "trpo/improvement", "train/loss_critic"):
             assert c[k] == pytest.approx(e[k], rel=1e-5, abs=1e-6), k
