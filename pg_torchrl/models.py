@@ -98,15 +98,19 @@ class PolicyActor(ProbabilisticActor):
 
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+_LOG_2 = math.log(2.0)
 
 
 def _normal_draw(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``u = μ + σ·ε`` (``Normal.rsample``'s draw from the torch RNG) and ``log N(u; μ, σ)`` per dimension, as
     ``Normal.log_prob`` computes it."""
-    shape = torch.broadcast_shapes(loc.shape, scale.shape)  # Normal broadcasts μ and σ
-    loc, scale = loc.expand(shape), scale.expand(shape)
+    if loc.shape != scale.shape:  # Normal broadcasts μ and σ (the heads here give equal shapes: no call)
+        shape = torch.broadcast_shapes(loc.shape, scale.shape)
+        loc, scale = loc.expand(shape), scale.expand(shape)
+    shape = loc.shape
     u = loc + torch.empty(shape, dtype=loc.dtype, device=loc.device).normal_() * scale
-    return u, -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
+    # −(u − μ)² / (2σ²) − log σ − log √(2π), op for op; tensor methods skip the Python-level operator wrappers
+    return u, (u - loc).pow(2).neg_().div_(scale.pow(2).mul_(2)).sub_(scale.log()).sub_(_LOG_SQRT_2PI)
 
 
 def _sample_independent_normal(loc, scale):
@@ -121,7 +125,7 @@ def _sample_tanh_normal(loc, scale):
     torch's ``TanhTransform`` formula), from the same pre-tanh draw ``u``."""
     u, log_prob = _normal_draw(loc, scale)
     lim = 1.0 - torch.finfo(u.dtype).resolution
-    jacobian = 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
+    jacobian = torch.rsub(u, _LOG_2).sub_(torch.nn.functional.softplus(u.mul(-2.0))).mul_(2.0)
     return u.tanh().clamp(-lim, lim), log_prob.sum(-1) - jacobian.sum(-1)
 
 

@@ -129,6 +129,25 @@ def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist, closed_f
                 assert torch.equal(ours[key], stock[key]), (str(key), kind, grad)
 
 
+@pytest.mark.parametrize("loc_shape,scale_shape", [((4, 3), (4, 3)), ((4, 3), (3,)), ((1, 3), (4, 3))])
+def test_closed_form_samplers_equal_torchrl_sample_and_log_prob(loc_shape, scale_shape):
+    """Both samplers against TorchRL's distributions, with σ as the Gaussian head gives it (the shape of μ)
+    and broadcast: the same draws, the same values."""
+    from torchrl.modules import IndependentNormal, TanhNormal
+    from torchrl.modules.distributions.utils import sample_and_log_prob
+
+    from pg_torchrl.models import _sample_independent_normal, _sample_tanh_normal
+
+    loc, scale = torch.randn(loc_shape), torch.rand(scale_shape) + 0.1
+    for ours, dist in ((_sample_independent_normal, IndependentNormal), (_sample_tanh_normal, TanhNormal)):
+        torch.manual_seed(2)
+        sample, log_prob = ours(loc, scale)
+        torch.manual_seed(2)
+        stock, stock_log_prob = sample_and_log_prob(dist(loc, scale), torch.Size(), reparameterize=True)
+        assert sample.shape == stock.shape == (4, 3) and log_prob.shape == stock_log_prob.shape == (4,)
+        assert torch.equal(sample, stock) and torch.equal(log_prob, stock_log_prob), dist.__name__
+
+
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1"])
 def test_fast_step_and_maybe_reset_equals_the_stock_method(env_id, monkeypatch):
     from torchrl.envs import EnvBase

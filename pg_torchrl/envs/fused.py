@@ -93,6 +93,11 @@ class FiniteCheck(Transform):
         return tensordict_reset
 
 
+def _clip(x: np.ndarray, bound: float) -> np.ndarray:
+    """``np.clip(x, -bound, bound)``'s value without its Python-level dispatch (a few µs a call, per step)."""
+    return np.minimum(np.maximum(x, -bound), bound)
+
+
 class StepArrays:
     """One step of the whole batch as the numpy twins see it: ``prev_obs`` (raw, before the step), ``obs``
     (float32, raw until an observation transform replaces it), ``reward`` (float32 ``[n]``), ``terminated``
@@ -149,7 +154,7 @@ class _RewardNorm(_Views):
         returns *= t.gamma  # eq. (1)
         returns += r
         update_moments_np_(mean, var, count, returns)  # eq. (2)
-        s.reward = np.clip(r / np.sqrt(var + t.epsilon), -t.clip, t.clip).astype(np.float32)  # eq. (3)
+        s.reward = _clip(r / np.sqrt(var + t.epsilon), t.clip).astype(np.float32)  # eq. (3)
         returns[s.done] = 0.0  # eq. (4)
 
     def reset(self, obs: np.ndarray) -> np.ndarray:
@@ -162,7 +167,7 @@ class _RunningObsNorm(_Views):
     def _normalize(self, obs: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:  # eq. (3)
         t = self.t
         out = (obs.astype(np.float64) - mean) / np.sqrt(var + t.epsilon)
-        return np.clip(out, -t.clip, t.clip).astype(np.float32)
+        return _clip(out, t.clip).astype(np.float32)
 
     def step(self, s: StepArrays) -> None:
         mean, var, count = self.views()

@@ -156,11 +156,13 @@ class VectorGymEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs, reward, terminated, truncated, _ = self.vec_env.step(_env_action(self, tensordict.get("action")))
-        self._steps += 1
+        attrs = self.__dict__  # plain attributes, written past EnvBase's and nn.Module's __setattr__ (~4 µs each)
+        attrs["_steps"] = self._steps + 1
         _check(self, obs, reward)  # before anything (statistics, policy) sees them
-        prev, self._last_obs = self._last_obs, obs
-        self._return += reward
-        self._length += 1
+        prev = attrs["_last_obs"]
+        attrs["_last_obs"] = obs
+        np.add(self._return, reward, out=self._return)
+        np.add(self._length, 1, out=self._length)
         out, r = np.array(obs, dtype=np.float32), np.array(reward, dtype=np.float32)  # copies, as above
         if self._pipeline:  # shaping, reward and observation normalization on the whole batch, in order
             s = StepArrays(prev, out, r, np.asarray(terminated, dtype=bool),
@@ -168,7 +170,8 @@ class VectorGymEnv(EnvBase):
             for twin in self._pipeline:
                 twin.step(s)
             out, r = s.obs, s.reward
-        return TensorDict({"observation": self._obs(out), "reward": torch.from_numpy(r.reshape(-1, 1)),
+        obs_t = torch.from_numpy(out) if self.device.type == "cpu" else self._obs(out)  # `out` is a fresh array
+        return TensorDict({"observation": obs_t, "reward": torch.from_numpy(r.reshape(-1, 1)),
                            **_flags(terminated, truncated), **self._episode_stats()},
                           batch_size=self.batch_size, device=self.device)
 
@@ -268,8 +271,8 @@ def _env_action(env: VectorGymEnv, action: torch.Tensor) -> np.ndarray:
     log-probability the losses use)."""
     action = action.detach().cpu().numpy()
     dtype = env.vec_env.single_action_space.dtype
-    if env._bounds is not None:
-        return np.clip(action, *env._bounds).astype(dtype, copy=False)
+    if env._bounds is not None:  # np.clip's value, without its Python-level dispatch
+        return np.minimum(np.maximum(action, env._bounds[0]), env._bounds[1]).astype(dtype, copy=False)
     return action if env._discrete else action.astype(dtype, copy=False)
 
 
