@@ -129,12 +129,24 @@ def _sample_tanh_normal(loc, scale):
     return u.tanh().clamp(-lim, lim), log_prob.sum(-1) - jacobian.sum(-1)
 
 
+def _sample_categorical(logits):
+    """``torch.distributions.Categorical(logits=ℓ)``'s ``sample()`` and ``log_prob``: the normalized
+    log-probabilities ``ℓ − logsumexp(ℓ)``, one multinomial draw from their softmax per row, and the
+    log-probability of the drawn index, op for op as torch computes them."""
+    logits = logits - logits.logsumexp(dim=-1, keepdim=True)
+    probs = torch.softmax(logits, dim=-1)
+    action = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
+    return action, logits.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+
+
 def _fast_sampler(prob):
-    """The closed-form sampler for ``prob``'s distribution, where it has one: the collector's two continuous
-    policies (IndependentNormal; TanhNormal on ±1 bounds) without constructing distribution objects and
+    """The closed-form sampler for ``prob``'s distribution, where it has one: the collector's discrete policy
+    (Categorical on logits) and its two continuous ones (IndependentNormal; TanhNormal on ±1 bounds) without constructing distribution objects and
     validating their arguments on every step — the same draws from the torch RNG and the same values as
     TorchRL's ``sample_and_log_prob`` (tested: tests/test_envs.py). None: the stock path."""
     cls, kwargs = prob.distribution_class, prob.distribution_kwargs
+    if cls is torch.distributions.Categorical and list(prob.dist_keys) == ["logits"] and not kwargs:
+        return _sample_categorical
     if list(prob.dist_keys) != ["loc", "scale"]:
         return None
     if cls is IndependentNormal and set(kwargs) <= {"tanh_loc"} and not kwargs.get("tanh_loc"):

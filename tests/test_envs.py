@@ -99,7 +99,7 @@ def test_obs_norm_standardizes():
 
 
 @pytest.mark.parametrize("env_id,dist,closed_form", [
-    ("CartPole-v1", "tanh_normal", False), ("Pendulum-v1", "tanh_normal", False),  # Categorical; bounds ±2
+    ("CartPole-v1", "tanh_normal", True), ("Pendulum-v1", "tanh_normal", False),  # Categorical; bounds ±2
     ("Pendulum-v1", "normal", True), ("Pendulum-v1", "normal_clipped", True),  # IndependentNormal
     ("MountainCarContinuous-v0", "tanh_normal", True)])  # TanhNormal on ±1
 def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist, closed_form):
@@ -146,6 +146,23 @@ def test_closed_form_samplers_equal_torchrl_sample_and_log_prob(loc_shape, scale
         stock, stock_log_prob = sample_and_log_prob(dist(loc, scale), torch.Size(), reparameterize=True)
         assert sample.shape == stock.shape == (4, 3) and log_prob.shape == stock_log_prob.shape == (4,)
         assert torch.equal(sample, stock) and torch.equal(log_prob, stock_log_prob), dist.__name__
+
+
+@pytest.mark.parametrize("shape", [(5, 2), (4, 3, 6), (3,)])  # a batch; two batch dims; one unbatched row
+def test_closed_form_categorical_equals_torch_sample_and_log_prob(shape):
+    from torchrl.modules.distributions.utils import sample_and_log_prob
+
+    from pg_torchrl.models import _sample_categorical
+
+    logits = torch.randn(shape) * 3
+    torch.manual_seed(4)
+    action, log_prob = _sample_categorical(logits)
+    after_ours = torch.rand(1)
+    torch.manual_seed(4)
+    stock, stock_log_prob = sample_and_log_prob(torch.distributions.Categorical(logits=logits), torch.Size())
+    assert torch.equal(after_ours, torch.rand(1))  # the same draws from the RNG
+    assert action.dtype == stock.dtype and action.shape == stock.shape == shape[:-1]
+    assert torch.equal(action, stock) and torch.equal(log_prob, stock_log_prob)
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1"])
