@@ -288,3 +288,26 @@ def test_the_speed_suite_covers_every_cartpole_and_mujoco_cell_in_alternating_ro
     assert runners_of(ppo, ["sb3", "torchrl_native"], 0) == ["pg_torchrl", "sb3", "torchrl_native"]
     assert runners_of(ppo, ["sb3", "torchrl_native"], 1) == ["torchrl_native", "sb3", "pg_torchrl"]
     assert runners_of(CELLS_BY_NAME["reinforce/CartPole-v1"], ["sb3"], 1) == ["pg_torchrl"]
+
+
+def test_diagnose_summary_reads_the_runs_logs(tmp_path):
+    """σ̄ from the logged Gaussian entropy, the logged diagnostics averaged by thirds of the run, the
+    evaluation curve as logged."""
+    import math
+
+    from benchmarks.diagnose import summary
+
+    run = tmp_path / "arm_s0"
+    scalars = run / "logs" / "scalars"
+    (scalars / "train").mkdir(parents=True)
+    (scalars / "eval").mkdir()
+    d, sigma = 3, 0.25
+    entropy = d * (0.5 * math.log(2 * math.pi * math.e) + math.log(sigma))
+    (scalars / "train" / "entropy.csv").write_text("".join(f"{s},{entropy}\n" for s in (100, 200, 300)))
+    (scalars / "train" / "kl_approx.csv").write_text("100,0.01\n200,0.02\n250,0.04\n300,0.05\n")
+    (scalars / "eval" / "episode_return.csv").write_text("150,10.0\n300,985.5\n")
+    row = summary({"arm, 0": run}, frames=300, action_dim=d).splitlines()[-1].split(" | ")
+    assert row[1] == "10, 986 (every 150)" and row[2] == "985.5"
+    assert row[3] == "0.250 / 0.250 / 0.250"
+    assert row[4] == "0.0100 / 0.0200 / 0.0450"  # (0, 100], (100, 200], (200, 300]: the last averages two
+    assert row[5] == "– / – / –"  # nothing logged
