@@ -102,14 +102,11 @@ _LOG_2 = math.log(2.0)
 
 
 def _normal_draw(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``u = μ + σ·ε`` (``Normal.rsample``'s draw from the torch RNG) and ``log N(u; μ, σ)`` per dimension, as
-    ``Normal.log_prob`` computes it."""
+    """``u = μ + σ·ε`` (``Normal.rsample``'s draw from the torch RNG) and ``log N(u; μ, σ) = −(u − μ)²/(2σ²) −
+    log σ − log √(2π)`` per dimension, op for op as ``Normal.log_prob`` (tensor methods: no operator wrappers)."""
     if loc.shape != scale.shape:  # Normal broadcasts μ and σ (the heads here give equal shapes: no call)
-        shape = torch.broadcast_shapes(loc.shape, scale.shape)
-        loc, scale = loc.expand(shape), scale.expand(shape)
-    shape = loc.shape
-    u = loc + torch.empty(shape, dtype=loc.dtype, device=loc.device).normal_() * scale
-    # −(u − μ)² / (2σ²) − log σ − log √(2π), op for op; tensor methods skip the Python-level operator wrappers
+        loc, scale = torch.broadcast_tensors(loc, scale)
+    u = loc + torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_() * scale
     return u, (u - loc).pow(2).neg_().div_(scale.pow(2).mul_(2)).sub_(scale.log()).sub_(_LOG_SQRT_2PI)
 
 
@@ -130,9 +127,8 @@ def _sample_tanh_normal(loc, scale):
 
 
 def _sample_categorical(logits):
-    """``torch.distributions.Categorical(logits=ℓ)``'s ``sample()`` and ``log_prob``: the normalized
-    log-probabilities ``ℓ − logsumexp(ℓ)``, one multinomial draw from their softmax per row, and the
-    log-probability of the drawn index, op for op as torch computes them."""
+    """``Categorical(logits=ℓ)``'s ``sample()`` and ``log_prob``, op for op as torch: ``ℓ − logsumexp(ℓ)``, one
+    multinomial draw per row from its softmax, the drawn index's normalized log-probability."""
     logits = logits - logits.logsumexp(dim=-1, keepdim=True)
     probs = torch.softmax(logits, dim=-1)
     action = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
@@ -140,10 +136,9 @@ def _sample_categorical(logits):
 
 
 def _fast_sampler(prob):
-    """The closed-form sampler for ``prob``'s distribution, where it has one: the collector's discrete policy
-    (Categorical on logits) and its two continuous ones (IndependentNormal; TanhNormal on ±1 bounds) without constructing distribution objects and
-    validating their arguments on every step — the same draws from the torch RNG and the same values as
-    TorchRL's ``sample_and_log_prob`` (tested: tests/test_envs.py). None: the stock path."""
+    """The closed-form sampler of ``prob``'s distribution (Categorical on logits, IndependentNormal, TanhNormal on
+    ±1), or None (the stock path): no distribution built and validated per step; the same draws and values as
+    TorchRL's ``sample_and_log_prob`` (tested: tests/test_envs.py)."""
     cls, kwargs = prob.distribution_class, prob.distribution_kwargs
     if cls is torch.distributions.Categorical and list(prob.dist_keys) == ["logits"] and not kwargs:
         return _sample_categorical
