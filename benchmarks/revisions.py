@@ -1,7 +1,7 @@
 """Training frames/s of two revisions of pg_torchrl, interleaved in one run: did a change slow anything down?
 
     python -m benchmarks.revisions --base 3194b26 [--head WORKTREE] [--cells ppo a2c trpo reinforce]
-                                   [--rounds 3]
+                                   [--rounds 3] [--frames N]
 
 Each round trains every CartPole cell once with the base revision (a temporary ``git worktree``) and once
 with the working tree, in alternating order, each in its own subprocess with ``torch.set_num_threads(1)``,
@@ -68,7 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--head", default=str(ROOT), help="the tree to compare (default: this working tree)")
     parser.add_argument("--cells", nargs="+", default=list(FRAMES), choices=list(FRAMES))
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--frames", type=int, help="env steps per run for every cell (default: each algorithm's "
+                        "CartPole budget); longer runs, less noise")
     args = parser.parse_args(argv)
+    budget = {a: args.frames or FRAMES[a] for a in args.cells}
     head = Path(args.head).resolve()
     with tempfile.TemporaryDirectory(prefix="pg_torchrl_base_") as tmp:
         base = Path(tmp) / "base"
@@ -77,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             fps: dict[tuple[str, str], list[float]] = {}
             for r in range(args.rounds):
                 for algorithm in args.cells:
-                    frames = FRAMES[algorithm]
+                    frames = budget[algorithm]
                     trees = [("base", base), ("head", head)]
                     for side, tree in trees if r % 2 == 0 else trees[::-1]:
                         if not (tree / "configs" / f"{algorithm}_cartpole.yaml").is_file():
@@ -94,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         mb = statistics.median(b) if b else None
         mh = statistics.median(h)
         ratio = f"{mh / mb:.3f}" if mb else "– (not in base)"
-        print(f"| {algorithm}/CartPole-v1 | {FRAMES[algorithm]} | "
+        print(f"| {algorithm}/CartPole-v1 | {budget[algorithm]} | "
               f"{f'{mb:.0f}' if mb else '–'} | {mh:.0f} | {ratio} |")
     print(f"\n(medians over {args.rounds} rounds, base and head interleaved, one subprocess per run, "
           "torch.set_num_threads(1))")
