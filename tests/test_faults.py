@@ -180,6 +180,13 @@ def _workers(me: psutil.Process) -> list[psutil.Process]:
     return workers
 
 
+def _wait_for(path: Path, timeout: float) -> None:
+    """Until ``path`` exists (a run's first checkpoint), at most ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not path.exists():
+        time.sleep(0.1)
+
+
 def _gone(pids) -> bool:
     """No process of ``pids`` is running (a zombie is not)."""
     for pid in pids:
@@ -189,7 +196,11 @@ def _gone(pids) -> bool:
     return True
 
 
-def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
+@pytest.mark.parametrize("swallowed", [False, True])
+def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever(swallowed):
+    """A wait on a dead worker's queue ends at once with WorkerDied. ``swallowed``: as TorchRL's weight update,
+    which waits for each worker's acknowledgement, catches any exception and goes on with the next wait (60 s
+    for a dead worker): the watch wakes the training thread until its exception gets out."""
     import multiprocessing
 
     from pg_torchrl.app import faults
@@ -202,32 +213,10 @@ def test_the_watch_wakes_a_wait_that_a_dead_worker_would_block_forever():
     try:
         with pytest.raises(faults.WorkerDied, match=r"collector worker 0 \(pid \d+\) was killed by SIGKILL"):
             with faults._Watch([worker]):
-                queue.get()  # nothing will ever come
-    finally:
-        worker.kill()
-        worker.join()
-    assert time.monotonic() - start < 5
-
-
-def test_the_watch_wakes_the_wait_again_when_its_first_exception_was_swallowed():
-    """TorchRL's weight update waits for each worker's acknowledgement, catching any exception and going on
-    with the next wait (60 s for a dead worker): the watch wakes the training thread until its exception gets
-    out."""
-    import multiprocessing
-
-    from pg_torchrl.app import faults
-
-    ctx = multiprocessing.get_context("fork")
-    worker, queue = ctx.Process(target=time.sleep, args=(60,), daemon=True), ctx.Queue()
-    worker.start()
-    threading.Timer(0.5, os.kill, (worker.pid, 9)).start()
-    start = time.monotonic()
-    try:
-        with pytest.raises(faults.WorkerDied, match=r"collector worker 0 \(pid \d+\) was killed by SIGKILL"):
-            with faults._Watch([worker]):
-                with contextlib.suppress(Exception):  # the first one, swallowed
-                    queue.get(timeout=20)
-                queue.get(timeout=20)
+                if swallowed:
+                    with contextlib.suppress(Exception):  # the first one, swallowed
+                        queue.get(timeout=20)
+                queue.get(timeout=20)  # nothing will ever come
     finally:
         worker.kill()
         worker.join()
@@ -241,9 +230,7 @@ def test_a_killed_worker_ends_the_run_within_seconds_and_leaves_no_process(tmp_p
     killed: dict = {}
 
     def kill_a_worker():  # once the first checkpoint is on disk
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not ckpt.exists():
-            time.sleep(0.1)
+        _wait_for(ckpt, 120)
         workers = [c for c in _workers(me) if c.pid not in before]
         killed.update(pids=[w.pid for w in workers], at=time.monotonic())
         os.kill(workers[0].pid, 9)
@@ -412,9 +399,7 @@ def test_a_killed_ray_actor_ends_the_run_within_seconds_and_the_checkpoint_resum
     killed: dict = {}
 
     def kill_an_actor():  # once the first checkpoint is on disk
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and not ckpt.exists():
-            time.sleep(0.1)
+        _wait_for(ckpt, 240)
         pids = _ray_actor_pids(ray)
         killed.update(pids=pids, at=time.monotonic())
         os.kill(pids[0], 9)
