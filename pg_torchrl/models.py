@@ -13,7 +13,6 @@ are ``ValueOperator``s that write ``"state_value"``.
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -26,6 +25,7 @@ from torchrl.modules import MLP, ActorValueOperator, IndependentNormal, Probabil
 from torchrl.modules.distributions.utils import sample_and_log_prob
 
 from pg_torchrl._checks import check_bool, check_choice, check_int, check_number
+from pg_torchrl._sampling import closed_form_sampler
 
 __all__ = ["make_actor", "make_critic", "make_actor_critic", "orthogonal_init_", "PolicyActor", "GSDEHead", "GSDEActor",
            "reset_exploration_noise", "ACTIVATIONS", "INITS", "CONTINUOUS_DISTRIBUTIONS", "EXPLORATIONS"]
@@ -67,94 +67,48 @@ class PolicyActor(ProbabilisticActor):
     """A ``ProbabilisticActor`` (observation → distribution parameters → sampled action and its
     log-probability) whose forward takes a short path in the collector's case: sampling
     (``ExplorationType.RANDOM``) with no ``tensordict_out``. There it calls the network on the observation
-    tensor directly and samples with TorchRL's own ``sample_and_log_prob``, skipping the generic
-    dispatch of ``TensorDictSequential`` (docs/benchmarks.md, "The fast paths"). Same keys, same values and
-    the same random draws as the stock forward (tested: tests/test_envs.py); every other
+    tensor directly and samples in closed form (:mod:`pg_torchrl._sampling`; otherwise with TorchRL's own
+    ``sample_and_log_prob``), skipping the generic dispatch of ``TensorDictSequential`` (docs/benchmarks.md,
+    "The fast paths"); the modules, keys and sampler it uses are looked up once, at the first call. Same keys,
+    same values and the same random draws as the stock forward (tested: tests/test_envs.py); every other
     call (deterministic evaluation, ``get_dist`` in the losses) is the stock one."""
 
     def forward(self, *args, **kwargs):
-        params_module, prob = self.module[0], self.module[-1]
-        kind = interaction_type() or prob.default_interaction_type
-        plain = (len(args) == 1 and not kwargs and isinstance(args[0], TensorDictBase) and len(self.module) == 2
-                 and type(params_module) is TensorDictModule and isinstance(params_module.in_keys, list)
-                 and not skip_existing())
-        if not plain or kind is not InteractionType.RANDOM or not prob.return_log_prob:
+        plan = self.__dict__.get("_short_path")
+        if plan is None:  # decided once: the modules, their keys and the distribution are fixed at construction
+            plan = self.__dict__["_short_path"] = _short_path(self)
+        if not plan or len(args) != 1 or kwargs or not isinstance(args[0], TensorDictBase) or skip_existing():
             return super().forward(*args, **kwargs)  # the stock path (dispatch, skip_existing, tensordict_out)
+        net, in_keys, out_keys, prob, sampler, dist_keys, sample_key, log_prob_key = plan
+        if (interaction_type() or prob.default_interaction_type) is not InteractionType.RANDOM \
+                or not prob.return_log_prob:
+            return super().forward(*args, **kwargs)
         tensordict = args[0]
-        out = params_module.module(*(tensordict.get(k) for k in params_module.in_keys))
-        for key, value in zip(params_module.out_keys, out if isinstance(out, tuple) else (out,)):
+        out = net(*(tensordict.get(k) for k in in_keys))
+        out = out if isinstance(out, tuple) else (out,)
+        for key, value in zip(out_keys, out):
             tensordict.set(key, value)
-        if "_sampler" not in self.__dict__:  # decided once: the distribution and its bounds are fixed
-            self.__dict__["_sampler"] = _fast_sampler(prob)
-        fast = self.__dict__["_sampler"] if not torch.is_grad_enabled() else None
-        if fast is not None:
-            sample, log_prob = fast(**{name: tensordict.get(key) for name, key in zip(prob.dist_keys, prob.in_keys)})
+        if sampler is not None and not torch.is_grad_enabled():  # its arguments in the distribution's key order
+            sample, log_prob = sampler(*(out if dist_keys == out_keys else (tensordict.get(k) for k in dist_keys)))
         else:
             dist = prob.get_dist(tensordict)
             sample, log_prob = sample_and_log_prob(dist, torch.Size(), reparameterize=dist.has_rsample)
-        tensordict.set(prob.dist_sample_keys[0], sample)
-        tensordict.set(prob.log_prob_key, log_prob)
+        tensordict.set(sample_key, sample)
+        tensordict.set(log_prob_key, log_prob)
         return tensordict
 
 
-_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
-_LOG_2 = math.log(2.0)
-
-
-def _normal_draw(loc: torch.Tensor, scale: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``u = μ + σ·ε`` (``Normal.rsample``'s draw from the torch RNG) and ``log N(u; μ, σ) = −(u − μ)²/(2σ²) −
-    log σ − log √(2π)`` per dimension, op for op as ``Normal.log_prob`` (tensor methods: no operator wrappers)."""
-    if loc.shape != scale.shape:  # Normal broadcasts μ and σ (the heads here give equal shapes: no call)
-        loc, scale = torch.broadcast_tensors(loc, scale)
-    u = loc + torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_() * scale
-    return u, (u - loc).pow(2).neg_().div_(scale.pow(2).mul_(2)).sub_(scale.log()).sub_(_LOG_SQRT_2PI)
-
-
-def _sample_independent_normal(loc, scale):
-    """IndependentNormal's sample and log-probability: ``u``, ``Σ_j log N(u_j; μ_j, σ_j)``."""
-    u, log_prob = _normal_draw(loc, scale)
-    return u, log_prob.sum(-1)
-
-
-def _sample_tanh_normal(loc, scale):
-    """TanhNormal's (bounds ±1, ``safe_tanh``) ``rsample_and_log_prob``: ``a = tanh(u)`` clamped to ±(1 − the
-    dtype's resolution), ``log π(a) = Σ_j [log N(u_j) − 2(log 2 − u_j − softplus(−2u_j))]`` (tanh's log-Jacobian,
-    torch's ``TanhTransform`` formula), from the same pre-tanh draw ``u``."""
-    u, log_prob = _normal_draw(loc, scale)
-    lim = 1.0 - torch.finfo(u.dtype).resolution
-    jacobian = torch.rsub(u, _LOG_2).sub_(torch.nn.functional.softplus(u.mul(-2.0))).mul_(2.0)
-    return u.tanh().clamp(-lim, lim), log_prob.sum(-1) - jacobian.sum(-1)
-
-
-def _sample_categorical(logits):
-    """``Categorical(logits=ℓ)``'s ``sample()`` and ``log_prob``, op for op as torch: ``ℓ − logsumexp(ℓ)``, one
-    multinomial draw per row from its softmax, the drawn index's normalized log-probability."""
-    logits = logits - logits.logsumexp(dim=-1, keepdim=True)
-    probs = torch.softmax(logits, dim=-1)
-    action = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
-    return action, logits.gather(-1, action.unsqueeze(-1)).squeeze(-1)
-
-
-def _fast_sampler(prob):
-    """The closed-form sampler of ``prob``'s distribution (Categorical on logits, IndependentNormal, TanhNormal on
-    ±1), or None (the stock path): no distribution built and validated per step; the same draws and values as
-    TorchRL's ``sample_and_log_prob`` (tested: tests/test_envs.py)."""
-    cls, kwargs = prob.distribution_class, prob.distribution_kwargs
-    if cls is torch.distributions.Categorical and list(prob.dist_keys) == ["logits"] and not kwargs:
-        return _sample_categorical
-    if list(prob.dist_keys) != ["loc", "scale"]:
-        return None
-    if cls is IndependentNormal and set(kwargs) <= {"tanh_loc"} and not kwargs.get("tanh_loc"):
-        return _sample_independent_normal
-    if (cls is TanhNormal and set(kwargs) <= {"low", "high", "tanh_loc", "safe_tanh"} and not kwargs.get("tanh_loc")
-            and kwargs.get("safe_tanh", True) and _is_all(kwargs.get("low", -1.0), -1.0)
-            and _is_all(kwargs.get("high", 1.0), 1.0)):
-        return _sample_tanh_normal
-    return None
-
-
-def _is_all(bound, value: float) -> bool:
-    return bool((torch.as_tensor(bound) == value).all())
+def _short_path(actor: PolicyActor) -> tuple:
+    """What :meth:`PolicyActor.forward`'s short path uses — the network, its in / out keys, the distribution
+    module, its closed-form sampler (or None), the keys it reads, the sample and log-prob keys — or ``()``
+    when the actor is not a plain (``TensorDictModule``, distribution) pair (then every call is the stock one)."""
+    if len(actor.module) != 2:
+        return ()
+    params, prob = actor.module[0], actor.module[-1]
+    if type(params) is not TensorDictModule or not isinstance(params.in_keys, list):
+        return ()
+    return (params.module, tuple(params.in_keys), tuple(params.out_keys), prob, closed_form_sampler(prob),
+            tuple(prob.in_keys), prob.dist_sample_keys[0], prob.log_prob_key)
 
 
 class GSDEHead(nn.Module):

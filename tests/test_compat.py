@@ -65,3 +65,70 @@ def test_envpool_pool_is_the_multithreaded_envs_env():
     env = EnvpoolEnv(2, "CartPole-v1")
     assert envpool_pool(env) is env._env and hasattr(envpool_pool(env), "step")
     env.close()
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "Pendulum-v1", "Hopper-v5"])
+def test_sync_vector_step_is_sync_vector_envs_own_step(env_id):
+    """The same observations, rewards and flags, and the same buffers and pending-reset flags inside the vector
+    env, as ``SyncVectorEnv.step`` (CartPole's sub-envs end at different steps: partial resets between steps;
+    Pendulum's all truncate together)."""
+    from pg_torchrl.envs.compat import lean_steppable, sync_vector_step
+
+    if env_id == "Hopper-v5":
+        pytest.importorskip("mujoco", reason=install_hint("mujoco", "mujoco"))
+    own, lean = (make_vector_env(env_id, 3, max_episode_steps=60) for _ in range(2))  # kwargs: a SyncVectorEnv
+    assert lean_steppable(lean)
+    for env in (own, lean):
+        env.reset(seed=4)
+        env.action_space.seed(4)
+    resets = 0
+    for _ in range(150):
+        action = own.action_space.sample()
+        assert np.array_equal(action, lean.action_space.sample())
+        ours, theirs = sync_vector_step(lean, action), own.step(action)[:4]
+        for a, b, name in zip(ours, theirs, ("observation", "reward", "terminated", "truncated")):
+            assert a.dtype == b.dtype and np.array_equal(a, b), name
+        assert np.array_equal(lean._observations, own._observations)
+        assert np.array_equal(lean._autoreset_envs, own._autoreset_envs)
+        done = ours[2] | ours[3]
+        if done.any():
+            resets += 1
+            for env in (own, lean):
+                env.reset(options={"reset_mask": done.copy()})
+            assert np.array_equal(lean._observations, own._observations)
+    assert resets > 1
+    done_now = sync_vector_step(lean, lean.action_space.sample())
+    while not (done_now[2] | done_now[3]).any():
+        done_now = sync_vector_step(lean, lean.action_space.sample())
+    with pytest.raises(RuntimeError, match="done and were not reset"):  # as SyncVectorEnv's own assertion
+        sync_vector_step(lean, lean.action_space.sample())
+
+
+def test_lean_step_only_for_a_plain_sync_vector_env_with_autoreset_disabled():
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    from pg_torchrl.envs.compat import lean_steppable
+
+    class Custom(SyncVectorEnv):  # may override step: its own step runs
+        pass
+
+    make = [lambda: gym.make("Pendulum-v1")] * 2
+    assert lean_steppable(SyncVectorEnv(make, autoreset_mode=AutoresetMode.DISABLED))
+    assert not lean_steppable(SyncVectorEnv(make, autoreset_mode=AutoresetMode.NEXT_STEP))
+    assert not lean_steppable(Custom(make, autoreset_mode=AutoresetMode.DISABLED))
+    assert not lean_steppable(make_vector_env("CartPole-v1", 2))  # the numpy-vectorized CartPole
+
+
+def test_new_tensordict_is_the_checked_constructors_tensordict():
+    import torch
+    from tensordict import TensorDict
+
+    from pg_torchrl.envs.compat import new_tensordict
+
+    entries = {"observation": torch.randn(3, 4), "done": torch.zeros(3, 1, dtype=torch.bool)}
+    ours = new_tensordict(dict(entries), torch.Size([3]), torch.device("cpu"))
+    theirs = TensorDict(entries, batch_size=[3], device="cpu")
+    assert type(ours) is TensorDict and ours.batch_size == theirs.batch_size and ours.device == theirs.device
+    assert set(ours.keys()) == set(theirs.keys()) and all(ours[k] is entries[k] for k in entries)
+    ours.set("x", torch.ones(3))  # an ordinary, unlocked TensorDict
+    assert (ours["x"] == 1).all()

@@ -108,12 +108,13 @@ def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist, closed_f
     from torchrl.envs import ExplorationType, set_exploration_type
     from torchrl.modules import ProbabilisticActor
 
-    from pg_torchrl.models import PolicyActor, _fast_sampler, make_actor
+    from pg_torchrl._sampling import closed_form_sampler
+    from pg_torchrl.models import PolicyActor, make_actor
 
     env = make_env(env_id, 4, seed=0)
     actor = make_actor(env, continuous_distribution=dist)
     assert isinstance(actor, PolicyActor)
-    assert (_fast_sampler(actor.module[-1]) is not None) == closed_form
+    assert (closed_form_sampler(actor.module[-1]) is not None) == closed_form
     td = env.reset()
     for kind in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
         for grad in (False, True):
@@ -136,10 +137,10 @@ def test_closed_form_samplers_equal_torchrl_sample_and_log_prob(loc_shape, scale
     from torchrl.modules import IndependentNormal, TanhNormal
     from torchrl.modules.distributions.utils import sample_and_log_prob
 
-    from pg_torchrl.models import _sample_independent_normal, _sample_tanh_normal
+    from pg_torchrl._sampling import sample_independent_normal, sample_tanh_normal
 
     loc, scale = torch.randn(loc_shape), torch.rand(scale_shape) + 0.1
-    for ours, dist in ((_sample_independent_normal, IndependentNormal), (_sample_tanh_normal, TanhNormal)):
+    for ours, dist in ((sample_independent_normal, IndependentNormal), (sample_tanh_normal, TanhNormal)):
         torch.manual_seed(2)
         sample, log_prob = ours(loc, scale)
         torch.manual_seed(2)
@@ -152,11 +153,11 @@ def test_closed_form_samplers_equal_torchrl_sample_and_log_prob(loc_shape, scale
 def test_closed_form_categorical_equals_torch_sample_and_log_prob(shape):
     from torchrl.modules.distributions.utils import sample_and_log_prob
 
-    from pg_torchrl.models import _sample_categorical
+    from pg_torchrl._sampling import sample_categorical
 
     logits = torch.randn(shape) * 3
     torch.manual_seed(4)
-    action, log_prob = _sample_categorical(logits)
+    action, log_prob = sample_categorical(logits)
     after_ours = torch.rand(1)
     torch.manual_seed(4)
     stock, stock_log_prob = sample_and_log_prob(torch.distributions.Categorical(logits=logits), torch.Size())

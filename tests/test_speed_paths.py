@@ -70,15 +70,16 @@ def _same(a, b):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=str(key))
 
 
-def test_fused_normalizations_equal_the_torchrl_transforms_bit_for_bit():
+@pytest.mark.parametrize("n", [4, 1])  # one env: the statistics' one-row update (running_stats.py)
+def test_fused_normalizations_equal_the_torchrl_transforms_bit_for_bit(n):
     """Pendulum (truncations every 200 steps: resets inside): running observation and reward normalization
     fused into VectorGymEnv give the TransformedEnv's observations, rewards and statistics exactly."""
     def build(fused):
-        obs_norm, reward_norm = RunningObsNorm((3,)), RewardNormalization(gamma=0.99, num_envs=4)
+        obs_norm, reward_norm = RunningObsNorm((3,)), RewardNormalization(gamma=0.99, num_envs=n)
         if fused:
-            env = make_env("Pendulum-v1", 4, seed=0, obs_norm=obs_norm, reward_norm=reward_norm)
+            env = make_env("Pendulum-v1", n, seed=0, obs_norm=obs_norm, reward_norm=reward_norm)
         else:
-            env = add_run_transforms(VectorGymEnv(make_vector_env("Pendulum-v1", 4), check_finite=False),
+            env = add_run_transforms(VectorGymEnv(make_vector_env("Pendulum-v1", n), check_finite=False),
                                      reward_norm=reward_norm, obs_norm=obs_norm, check_finite=False)
             env.set_seed(0)
         return env, obs_norm, reward_norm
@@ -89,7 +90,7 @@ def test_fused_normalizations_equal_the_torchrl_transforms_bit_for_bit():
     for a, b in ((on1, on2), (rn1, rn2)):
         for name, value in b.state_dict().items():
             torch.testing.assert_close(a.state_dict()[name], value, rtol=0, atol=0, msg=name)
-    assert float(on1.count) == pytest.approx(450 * 4 + 1e-4)
+    assert float(on1.count) == pytest.approx(450 * n + 1e-4)
 
 
 def test_fused_frozen_twin_normalizes_with_the_training_statistics_and_never_counts():

@@ -9,6 +9,9 @@
 - gymnasium's ``CartPoleVectorEnv.state`` / ``steps`` / ``prev_done`` / ``steps_beyond_terminated`` and its
   ``low`` / ``high`` bounds (:class:`MaskedResetCartPoleVectorEnv`), and ``MujocoEnv._np_random``
   (:func:`set_np_random`).
+- gymnasium's ``SyncVectorEnv.envs``, ``_env_obs``, ``_observations``, ``_rewards``, ``_terminations``,
+  ``_truncations``, ``_autoreset_envs`` (:func:`sync_vector_step`, its step without the infos).
+- tensordict's ``TensorDict._new_unsafe`` (:func:`new_tensordict`, a TensorDict without per-entry checks).
 - TorchRL's ``CSVLogger.experiment.files`` (one open file per scalar; :func:`flush_logger`).
 """
 from __future__ import annotations
@@ -16,10 +19,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import gymnasium as gym
+import torch
 from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
-from gymnasium.vector import AutoresetMode
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from tensordict import TensorDict
 
-__all__ = ["MaskedResetCartPoleVectorEnv", "generic_step_needed", "envpool_pool", "set_np_random", "flush_logger"]
+__all__ = ["MaskedResetCartPoleVectorEnv", "generic_step_needed", "lean_steppable", "sync_vector_step",
+           "new_tensordict", "envpool_pool", "set_np_random", "flush_logger"]
 
 
 class MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
@@ -50,6 +57,35 @@ def generic_step_needed(env) -> bool:
     d = env.__dict__
     return bool(d.get("_compiled_step_and_maybe_reset") or d.get("_torchrl_native_autoreset")
                 or env._post_step_mdp_hooks is not None)
+
+
+def lean_steppable(vec_env) -> bool:
+    """Whether :func:`sync_vector_step` may step ``vec_env``: a ``SyncVectorEnv`` itself (not a subclass, which
+    may override its step), autoreset disabled, Box observations."""
+    return (type(vec_env) is SyncVectorEnv and vec_env.autoreset_mode == AutoresetMode.DISABLED
+            and isinstance(vec_env.single_observation_space, gym.spaces.Box))
+
+
+def sync_vector_step(vec: SyncVectorEnv, actions: np.ndarray):
+    """``SyncVectorEnv.step`` (autoreset disabled, Box observations: :func:`lean_steppable`) without merging
+    the sub-envs' infos, which :class:`~pg_torchrl.envs.VectorGymEnv` drops: each sub-env steps on its row of
+    ``actions``, the vector env's buffers and pending-reset flags are updated as its own step updates them,
+    and fresh copies of the observations, rewards, ``terminated`` and ``truncated`` are returned."""
+    if vec._autoreset_envs.any():  # SyncVectorEnv.step asserts this: a done sub-env is reset before it steps
+        raise RuntimeError(f"sub-envs {np.flatnonzero(vec._autoreset_envs).tolist()} are done and were not reset "
+                           "before this step (reset them with reset(options={'reset_mask': mask}))")
+    env_obs, rewards, terminated, truncated = vec._env_obs, vec._rewards, vec._terminations, vec._truncations
+    for i, env in enumerate(vec.envs):
+        env_obs[i], rewards[i], terminated[i], truncated[i], _ = env.step(actions[i])
+    obs = np.stack(env_obs, axis=0, out=vec._observations)  # gymnasium's concatenate() for a Box space
+    vec._autoreset_envs = np.logical_or(terminated, truncated)
+    return obs.copy(), rewards.copy(), terminated.copy(), truncated.copy()
+
+
+def new_tensordict(entries: dict[str, torch.Tensor], batch_size: torch.Size, device: torch.device) -> TensorDict:
+    """``TensorDict(entries, batch_size, device)`` without its per-entry checks and copies: for flat
+    ``entries`` of tensors already on ``device`` whose leading dims are ``batch_size`` (the caller's promise)."""
+    return TensorDict._new_unsafe(entries, batch_size, device, nested=False)
 
 
 def envpool_pool(env) -> Any:

@@ -23,6 +23,8 @@ reaches the statistics, the policy or the weights: :func:`check_finite` on the n
 """
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -132,11 +134,12 @@ class _Views:
     names: tuple[str, ...] = ()
 
     def __init__(self, t: Transform):
-        self.t, self._tensors, self._arrays = t, None, None
+        self.t, self._tensors, self._arrays = t, (), None
+        self._get = operator.attrgetter(*self.names)  # one C-level call for all the buffers
 
     def views(self) -> tuple[np.ndarray, ...]:
-        tensors = tuple(getattr(self.t, name) for name in self.names)
-        if self._tensors is None or any(a is not b for a, b in zip(tensors, self._tensors)):
+        tensors = self._get(self.t)
+        if len(tensors) != len(self._tensors) or not all(map(operator.is_, tensors, self._tensors)):
             self._tensors, self._arrays = tensors, tuple(x.numpy() for x in tensors)
         return self._arrays
 

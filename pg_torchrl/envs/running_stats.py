@@ -30,6 +30,14 @@ def update_moments_np_(mean: np.ndarray, var: np.ndarray, count: np.ndarray, x: 
     :mod:`~pg_torchrl.envs.fused`). ``x.mean(0)`` and ``x.var(0)`` spelled as numpy computes them, without
     their Python-level overhead (a third of the cost on one row)."""
     n = x.shape[0]
+    if n == 1:  # one row (one env): x̄ = x, s² = 0; the same floats as the general case, in fewer numpy calls
+        delta = x[0] - mean
+        total = count + 1
+        m2 = var * count + delta * delta * count / total
+        mean[...] = mean + delta / total  # eq. (1)
+        var[...] = m2 / total  # eq. (2)
+        count[...] = total
+        return
     batch_mean = np.add.reduce(x, axis=0) / n
     dev = x - batch_mean
     batch_var = np.add.reduce(dev * dev, axis=0) / n

@@ -28,7 +28,8 @@ from torchrl.envs import EnvBase, Transform
 
 from pg_torchrl._checks import check_bool, check_int
 from pg_torchrl._env_ids import check_env_id
-from pg_torchrl.envs.compat import MaskedResetCartPoleVectorEnv, generic_step_needed
+from pg_torchrl.envs.compat import (MaskedResetCartPoleVectorEnv, generic_step_needed, lean_steppable, new_tensordict,
+                                    sync_vector_step)
 from pg_torchrl.envs.fused import StepArrays, changes_observation, check_finite, numpy_step
 from pg_torchrl.envs.state import load_envs, save_envs
 
@@ -155,7 +156,9 @@ class VectorGymEnv(EnvBase):
                           batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        obs, reward, terminated, truncated, _ = self.vec_env.step(_env_action(self, tensordict.get("action")))
+        action = _env_action(self, tensordict.get("action"))
+        vec = self.vec_env
+        obs, reward, terminated, truncated = _vector_step(vec, action)
         attrs = self.__dict__  # plain attributes, written past EnvBase's and nn.Module's __setattr__ (~4 µs each)
         attrs["_steps"] = self._steps + 1
         _check(self, obs, reward)  # before anything (statistics, policy) sees them
@@ -170,10 +173,8 @@ class VectorGymEnv(EnvBase):
             for twin in self._pipeline:
                 twin.step(s)
             out, r = s.obs, s.reward
-        obs_t = torch.from_numpy(out) if self.device.type == "cpu" else self._obs(out)  # `out` is a fresh array
-        return TensorDict({"observation": obs_t, "reward": torch.from_numpy(r.reshape(-1, 1)),
-                           **_flags(terminated, truncated), **self._episode_stats()},
-                          batch_size=self.batch_size, device=self.device)
+        return _tensordict(self, {"observation": torch.from_numpy(out), "reward": torch.from_numpy(r.reshape(-1, 1)),
+                                  **_flags(terminated, truncated), **self._episode_stats()})  # fresh arrays
 
     def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """``EnvBase.step_and_maybe_reset`` without its generic machinery: step, write ``"next"``, build the
@@ -243,8 +244,10 @@ def _fast_step_and_maybe_reset(env: VectorGymEnv, tensordict: TensorDictBase):
     reset the done sub-envs in place, with the outputs of ``EnvBase.step_and_maybe_reset``."""
     next_td = env._step(tensordict)
     tensordict.set("next", next_td)
-    root = tensordict.exclude("next")
-    root.update(next_td.exclude("reward"))
+    # tensordict.exclude("next") updated with next_td.exclude("reward"), as one dict (next_td is flat: _step)
+    entries = {key: value for key, value in tensordict.items() if key != "next"}
+    entries.update((key, value) for key, value in next_td.items() if key != "reward")
+    root = new_tensordict(entries, tensordict.batch_size, tensordict.device)
     done = next_td.get("done")
     if done.any():
         fresh = env._reset(TensorDict({"_reset": done}, batch_size=env.batch_size, device=env.device))
@@ -257,6 +260,19 @@ def _fast_step_and_maybe_reset(env: VectorGymEnv, tensordict: TensorDictBase):
                 new = torch.zeros((), dtype=old.dtype) if new is None else new
                 root.set(key, torch.where(rows.reshape(-1, *[1] * (old.ndim - 1)), new, old))
     return tensordict, root
+
+
+def _vector_step(vec: gym.vector.VectorEnv, action: np.ndarray):
+    """``vec.step(action)``'s observations, rewards, ``terminated`` and ``truncated``; a plain ``SyncVectorEnv``
+    takes its own step without merging the sub-envs' infos, which are dropped here (compat.py)."""
+    return sync_vector_step(vec, action) if lean_steppable(vec) else vec.step(action)[:4]
+
+
+def _tensordict(env: VectorGymEnv, entries: dict[str, torch.Tensor]) -> TensorDict:
+    """The step's TensorDict from fresh ``[N, ...]`` CPU tensors: without per-entry checks on a CPU env."""
+    if env.device.type == "cpu":
+        return new_tensordict(entries, env.batch_size, env.device)
+    return TensorDict(entries, batch_size=env.batch_size, device=env.device)
 
 
 def _flags(terminated: np.ndarray, truncated: np.ndarray) -> dict[str, torch.Tensor]:
