@@ -3,8 +3,9 @@
 Why not ``GymEnv(num_envs=...)``: on a 2-core machine its subprocesses are the slowest way to batch envs
 (docs/benchmarks.md); the collector costs a roughly fixed time per step, so throughput comes from stepping
 many envs per call in one process. :class:`VectorGymEnv` steps a gymnasium ``VectorEnv`` — CartPole's
-numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other id — with autoreset disabled,
-so TorchRL's collector drives the (partial) resets as it does for any batched env, and ``terminated`` /
+numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other id (stepped by its own step
+without merging the sub-envs' infos, which are not used: :func:`~pg_torchrl.envs.compat.sync_vector_step`) —
+with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any batched env, and ``terminated`` /
 ``truncated`` are kept apart. It also keeps each episode's running true return and length
 (``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and ``StepCounter`` transforms write)
 in numpy, which is cheaper than the two transforms (docs/benchmarks.md, "The fast paths and what they were
@@ -156,9 +157,7 @@ class VectorGymEnv(EnvBase):
                           batch_size=self.batch_size, device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = _env_action(self, tensordict.get("action"))
-        vec = self.vec_env
-        obs, reward, terminated, truncated = _vector_step(vec, action)
+        obs, reward, terminated, truncated = _vector_step(self.vec_env, _env_action(self, tensordict.get("action")))
         attrs = self.__dict__  # plain attributes, written past EnvBase's and nn.Module's __setattr__ (~4 µs each)
         attrs["_steps"] = self._steps + 1
         _check(self, obs, reward)  # before anything (statistics, policy) sees them
