@@ -134,12 +134,12 @@ class _Views:
     names: tuple[str, ...] = ()
 
     def __init__(self, t: Transform):
-        self.t, self._tensors, self._arrays = t, (), None
-        self._get = operator.attrgetter(*self.names)  # one C-level call for all the buffers
+        self.t, self._tensors, self._arrays = t, None, None
+        self._get = operator.attrgetter(*self.names)  # one C-level call for all the buffers (a tuple: 2+ names)
 
     def views(self) -> tuple[np.ndarray, ...]:
         tensors = self._get(self.t)
-        if len(tensors) != len(self._tensors) or not all(map(operator.is_, tensors, self._tensors)):
+        if self._tensors is None or not all(map(operator.is_, tensors, self._tensors)):
             self._tensors, self._arrays = tensors, tuple(x.numpy() for x in tensors)
         return self._arrays
 
