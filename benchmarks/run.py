@@ -9,9 +9,9 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
                                                       # the nine MuJoCo cells, 2 rounds, with the collector and
                                                       # minibatch floors; rewrites docs/benchmarks.md's speed table
     python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
-                                                      # extra), 3 seeds, RL Zoo's 1M budgets; ours and the peer side by
-                                                      # side, one core each; each run saves every 100k steps and
-                                                      # --resume continues it (the A2C cells: --cells a2c/Hopper-v5 ...)
+                                                      # extra), 3 seeds, RL Zoo's 1M budgets; queued two at a time, one
+                                                      # core each; each run saves every 100k steps and --resume
+                                                      # continues it (the A2C cells: --cells a2c/Hopper-v5 ...)
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
@@ -21,9 +21,12 @@ stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation,
 peers), into the suite's block of ``--update-doc`` (``docs/benchmarks.md``), and learning
 curves with the seed spread to ``--plots``.
 
-``--jobs 2`` runs the runs of one (cell, seed) — ours and its peer — at the same time, each subprocess pinned to
-its own core (``os.sched_setaffinity``) with one torch / BLAS thread, so both see one core as in a one-at-a-time
-run and the wall time halves; ``--resume`` keeps the saved runs as usual. The MuJoCo cells also show RL Zoo's
+``--jobs 2`` runs two runs at a time, each subprocess pinned to its own core (``os.sched_setaffinity``) with one
+torch / BLAS thread, so each sees one core as in a one-at-a-time run and the wall time halves. ``--schedule
+paired`` (the default but for ``--suite mujoco``) starts the runs of one (cell, seed) — ours and its peer —
+together, and the next pair when both are done: frames/s on the same load. ``--schedule queue`` (``--suite
+mujoco``'s default) gives a core the next run as soon as its own finishes, the peers' seeds after the first
+last. ``--resume`` keeps the saved runs as usual. The MuJoCo cells also show RL Zoo's
 published score for the (algorithm, env) (``ZOO_SCORES``: rl-baselines3-zoo ``benchmark.md``, one trained
 agent, the -v3 env) as a reference row; their thresholds (Hopper 1000, HalfCheetah 1500, Walker2d 1000) are
 our own picks, the final return is what they are judged by.
@@ -40,6 +43,7 @@ otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``Ser
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -424,44 +428,104 @@ def _spawn(cell: Cell, runner: str, frames: int, seed: int) -> Result:
     return result
 
 
+def _start(cell: Cell, runner: str, frames: int, seed: int, *, cpu: int | None, run_dir: Path | None,
+           save_every: int | None, **popen) -> subprocess.Popen:
+    """One run's subprocess (``benchmarks.run --job``), pinned to ``cpu`` when given, one torch / BLAS thread."""
+    if run_dir is not None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed, "cpu": cpu,
+                       "run_dir": str(run_dir) if run_dir else None, "save_every": save_every})
+    return subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT, text=True, env=env,
+                            **popen)
+
+
+def _outcome(cell: Cell, runner: str, seed: int, returncode: int, stdout: str, stderr: str):
+    """A finished run's Result (its last ``RESULT`` line), or a RuntimeError with the end of its stderr."""
+    lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
+    if returncode != 0 or not lines:
+        return RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {returncode}):\n{stderr[-3000:]}")
+    return Result(**json.loads(lines[-1][len("RESULT "):]))
+
+
+def _cpus(jobs: int) -> list[int]:
+    cpus = sorted(os.sched_getaffinity(0))
+    if jobs > len(cpus):
+        raise SystemExit(f"--jobs {jobs}: only {len(cpus)} CPU(s) available to this process")
+    return cpus[:jobs]
+
+
 def _spawn_side_by_side(cell: Cell, runners: list[str], frames: int, seed: int, *, jobs: int,
                         run_dirs: list[Path] | None = None, save_every: int | None = None) -> list:
     """Run ``runners`` on (cell, seed), ``jobs`` subprocesses at a time, each pinned to its own core when
     ``jobs > 1`` (``os.sched_setaffinity`` in the child, 1 torch thread, 1 BLAS thread); ``run_dirs``: one
     directory per runner where it saves as it goes and continues from. Returns a Result or a RuntimeError per
     runner, in order."""
-    cpus = sorted(os.sched_getaffinity(0))
-    if jobs > len(cpus):
-        raise SystemExit(f"--jobs {jobs}: only {len(cpus)} CPU(s) available to this process")
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    cpus = _cpus(jobs)
     out = []
     for start in range(0, len(runners), jobs):
-        procs = []
-        for k, runner in enumerate(runners[start:start + jobs]):
-            run_dir = run_dirs[start + k] if run_dirs is not None else None
-            if run_dir is not None:
-                run_dir.mkdir(parents=True, exist_ok=True)
-            spec = json.dumps({"cell": cell.name, "runner": runner, "frames": frames, "seed": seed,
-                               "cpu": cpus[k] if jobs > 1 else None, "run_dir": str(run_dir) if run_dir else None,
-                               "save_every": save_every})
-            procs.append((runner, subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--job", spec], cwd=ROOT,
-                                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                                   env=env)))
+        procs = [(runner, _start(cell, runner, frames, seed, cpu=cpus[k] if jobs > 1 else None,
+                                 run_dir=run_dirs[start + k] if run_dirs is not None else None,
+                                 save_every=save_every, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+                 for k, runner in enumerate(runners[start:start + jobs])]
         try:
             for runner, proc in procs:
                 stdout, stderr = proc.communicate()
-                lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
-                if proc.returncode != 0 or not lines:
-                    out.append(RuntimeError(f"{cell.name} {runner} seed {seed} failed (exit {proc.returncode}):\n"
-                                            f"{stderr[-3000:]}"))
-                else:
-                    out.append(Result(**json.loads(lines[-1][len("RESULT "):])))
+                out.append(_outcome(cell, runner, seed, proc.returncode, stdout, stderr))
         finally:  # interrupted (Ctrl-C, SIGTERM): no run outlives the harness
             for _, proc in procs:
                 if proc.poll() is None:
                     proc.kill()
                     proc.wait()
     return out
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a suite: ``runner`` on ``cell`` with ``seed`` for ``frames`` env steps, saving into ``run_dir``."""
+    cell: Cell
+    runner: str
+    seed: int
+    frames: int
+    run_dir: Path | None = None
+
+
+def queue_order(runs: list[Run], first_seed: int) -> list[Run]:
+    """The order a queued suite starts its runs in: as given (seed-major), but the peers' runs of every seed
+    after ``first_seed`` last: ours on every seed and the peers on one come first."""
+    return sorted(runs, key=lambda r: r.runner != "pg_torchrl" and r.seed != first_seed)  # stable
+
+
+def run_queue(runs: list[Run], *, jobs: int, save_every: int | None = None, poll_s: float = 0.5):
+    """Start ``runs`` in order, ``jobs`` at a time, each pinned to a free core: a core that finishes a run takes
+    the next one at once (no run waits for a slower neighbour). Yields ``(run, Result or RuntimeError)`` as each
+    finishes. Its output goes to temporary files (a full pipe cannot stall it); interrupted (Ctrl-C, SIGTERM,
+    the generator closed), it kills the runs it started."""
+    pending, running = list(runs), {}  # cpu -> (run, proc, stdout file, stderr file)
+    cpus = _cpus(jobs)
+    try:
+        while pending or running:
+            for cpu in cpus:
+                if cpu not in running and pending:
+                    run = pending.pop(0)
+                    out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+                    proc = _start(run.cell, run.runner, run.frames, run.seed, cpu=cpu if jobs > 1 else None,
+                                  run_dir=run.run_dir, save_every=save_every, stdout=out, stderr=err)
+                    running[cpu] = (run, proc, out, err)
+            time.sleep(poll_s)
+            for cpu, (run, proc, out, err) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[cpu]
+                with out, err:
+                    out.seek(0), err.seek(0)
+                    yield run, _outcome(run.cell, run.runner, run.seed, proc.returncode, out.read(), err.read())
+    finally:
+        for run, proc, out, err in running.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            out.close(), err.close()
 
 
 def _save(path: Path, results: list[Result]) -> None:
@@ -597,6 +661,11 @@ def plot(results: list[Result], path: Path) -> Path | None:
     return path
 
 
+def schedule(args) -> str:
+    """``--schedule``, else ``queue`` for the 1M MuJoCo suite and ``paired`` for the others."""
+    return args.schedule or ("queue" if args.suite == "mujoco" else "paired")
+
+
 def publishes(args) -> bool:
     """``--suite full`` (or ``mujoco``) with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
     return args.suite in ("full", "mujoco", "speed") and not (args.cells or args.seeds or args.frames)
@@ -619,6 +688,11 @@ def main(argv=None):
                         help="keep the runs already saved in the JSON file and run only the missing ones")
     parser.add_argument("--jobs", type=int, default=1, choices=[1, 2],
                         help="2: ours and the peer of the same (cell, seed) side by side, one core each")
+    parser.add_argument("--schedule", choices=["paired", "queue"],
+                        help="paired: the runs of one (cell, seed) together, the next when both are done (frames/s "
+                        "of ours and the peer on the same load; the default but for --suite mujoco); queue: each "
+                        "core takes the next run as soon as its own finishes, the peers' seeds after the first "
+                        "last (the default for --suite mujoco, where the returns are what counts)")
     parser.add_argument("--save-every", type=int, default=None, metavar="STEPS",
                         help=f"env steps between a run's saves into runs/benchmarks/<suite>_runs/ (default {SAVE_EVERY:,})")
     parser.add_argument("--rounds-floors", type=int, default=5,
@@ -664,33 +738,51 @@ def main(argv=None):
     done = {(r.cell, r.implementation, r.seed, r.frames) for r in results}
     failures: list[str] = []
     start = time.perf_counter()
-    for seed in seeds:  # seed-major: an interrupted suite leaves whole seeds behind
-        for cell in cells:
-            runners = runners_of(cell, args.peers, seeds.index(seed))
-            frames = args.frames or cell.frames[args.suite]
-            todo = [runner for runner in runners  # interleaved within each seed (side by side with --jobs 2)
-                    if (cell.name, implementation(cell, runner), seed, frames) not in done]
-            # each run saves into its own directory as it goes; --resume continues a run killed halfway
-            run_dirs = [runs_root / cell.name.replace("/", "_") / f"{runner}_s{seed}_{frames}" for runner in todo]
-            for run_dir, runner in zip(run_dirs, todo):
-                if not args.resume:
-                    shutil.rmtree(run_dir, ignore_errors=True)
-                elif (run_dir / "checkpoint.pt").is_file() or (run_dir / "clock.json").is_file():
-                    print(f"continuing {cell.name} {implementation(cell, runner)} seed {seed} from its save in "
-                          f"{run_dir}", flush=True)
-            for r in _spawn_side_by_side(cell, todo, frames, seed, jobs=args.jobs, run_dirs=run_dirs,
-                                         save_every=args.save_every) if todo else ():
-                if isinstance(r, RuntimeError):  # keep going; the run stays missing for --resume
-                    failures.append(str(r))
-                    print(f"FAILED: {r}", file=sys.stderr, flush=True)
-                    continue
-                results.append(r)
-                print(f"[{time.perf_counter() - start:6.0f} s] {cell.name} {r.implementation} seed {seed}: "
-                      f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
-                      f"{_fmt(r.steps_to_threshold)}", flush=True)
-            if args.jobs > 1 and len(todo) > 1:
-                cores = ", ".join(map(str, sorted(os.sched_getaffinity(0))[:args.jobs]))
-                print(f"  {cell.name} seed {seed}: {len(todo)} runs side by side (cores {cores})", flush=True)
+    def run_of(cell: Cell, runner: str, seed: int) -> Run:
+        frames = args.frames or cell.frames[args.suite]
+        return Run(cell, runner, seed, frames, runs_root / cell.name.replace("/", "_") / f"{runner}_s{seed}_{frames}")
+
+    runs = [run_of(cell, runner, seed) for i, seed in enumerate(seeds)  # seed-major: an interrupted suite leaves
+            for cell in cells for runner in runners_of(cell, args.peers, i)]  # whole seeds; runners interleaved
+    runs = [r for r in runs if (r.cell.name, implementation(r.cell, r.runner), r.seed, r.frames) not in done]
+    for r in runs:  # each run saves into its own directory as it goes; --resume continues a run killed halfway
+        if not args.resume:
+            shutil.rmtree(r.run_dir, ignore_errors=True)
+        elif (r.run_dir / "checkpoint.pt").is_file() or (r.run_dir / "clock.json").is_file():
+            print(f"continuing {r.cell.name} {implementation(r.cell, r.runner)} seed {r.seed} from its save in "
+                  f"{r.run_dir}", flush=True)
+
+    def finished(run: Run, r) -> None:
+        if isinstance(r, RuntimeError):  # keep going; the run stays missing for --resume
+            failures.append(str(r))
+            print(f"FAILED: {r}", file=sys.stderr, flush=True)
+            return
+        results.append(r)
+        print(f"[{time.perf_counter() - start:6.0f} s] {run.cell.name} {r.implementation} seed {run.seed}: "
+              f"{r.fps:.0f} frames/s, final {r.final_mean:.1f}, steps to threshold "
+              f"{_fmt(r.steps_to_threshold)}", flush=True)
+
+    if schedule(args) == "queue":
+        if args.jobs > 1:
+            print(f"queue: {len(runs)} runs, {args.jobs} at a time (cores "
+                  f"{', '.join(map(str, _cpus(args.jobs)))}), the peers' seeds after the first last", flush=True)
+        with contextlib.closing(run_queue(queue_order(runs, seeds[0]), jobs=args.jobs,
+                                          save_every=args.save_every)) as queue:  # closed: its runs are killed
+            for run, r in queue:
+                finished(run, r)
+                _save(out_json, results)
+    else:  # paired: the runs of one (cell, seed) together, side by side with --jobs 2, then the next
+        groups = list(dict.fromkeys((r.seed, r.cell.name) for r in runs))
+        for seed, name in groups:
+            group = [r for r in runs if (r.seed, r.cell.name) == (seed, name)]
+            cell = group[0].cell
+            for run, r in zip(group, _spawn_side_by_side(cell, [r.runner for r in group], group[0].frames, seed,
+                                                         jobs=args.jobs, run_dirs=[r.run_dir for r in group],
+                                                         save_every=args.save_every)):
+                finished(run, r)
+            if args.jobs > 1 and len(group) > 1:
+                cores = ", ".join(map(str, _cpus(args.jobs)))
+                print(f"  {cell.name} seed {seed}: {len(group)} runs side by side (cores {cores})", flush=True)
             _save(out_json, results)
     table = markdown(results, args.suite) + "\n\n" + ratios(results)
     if args.suite == "speed" and not args.cells:

@@ -2,6 +2,7 @@
 installed), writes its JSON and prints the RL-Zoo-style table."""
 import importlib.util
 import json
+import os
 import re
 import subprocess
 import sys
@@ -311,3 +312,57 @@ def test_diagnose_summary_reads_the_runs_logs(tmp_path):
     assert row[3] == "0.250 / 0.250 / 0.250"
     assert row[4] == "0.0100 / 0.0200 / 0.0450"  # (0, 100], (100, 200], (200, 300]: the last averages two
     assert row[5] == "– / – / –"  # nothing logged
+
+
+def test_the_queue_order_runs_ours_on_every_seed_and_the_peers_on_the_first_before_the_peers_later_seeds():
+    from benchmarks.run import CELLS_BY_NAME, Run, queue_order, runners_of
+
+    cells = [CELLS_BY_NAME["ppo/Hopper-v5"], CELLS_BY_NAME["trpo/Hopper-v5"]]
+    runs = [Run(c, runner, seed, 1) for i, seed in enumerate([0, 1, 2]) for c in cells
+            for runner in runners_of(c, ["sb3"], i)]
+    order = [(r.cell.algorithm, r.runner, r.seed) for r in queue_order(runs, 0)]
+    assert order == [("ppo", "pg_torchrl", 0), ("ppo", "sb3", 0), ("trpo", "pg_torchrl", 0), ("trpo", "sb3", 0),
+                     ("ppo", "pg_torchrl", 1), ("trpo", "pg_torchrl", 1), ("ppo", "pg_torchrl", 2),
+                     ("trpo", "pg_torchrl", 2), ("ppo", "sb3", 1), ("trpo", "sb3", 1), ("ppo", "sb3", 2),
+                     ("trpo", "sb3", 2)]
+
+
+def test_the_queue_gives_a_free_core_the_next_run_at_once_and_goes_on_past_a_failure(monkeypatch):
+    """Fake runs (a sleep, then a RESULT line or exit 1): with 2 jobs, the short run's core takes the third run while
+    the long one still runs, so the third finishes first of the two; the failed run is a RuntimeError."""
+    from dataclasses import asdict
+
+    from benchmarks import run
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs 2 CPUs")
+    cell = run.CELLS_BY_NAME["reinforce/CartPole-v1"]
+    plan = {0: (4.0, 0), 1: (0.2, 0), 2: (0.2, 1), 3: (0.2, 0)}  # seed -> (seconds, exit code)
+    starts = []
+
+    def fake_start(cell, runner, frames, seed, *, cpu, run_dir, save_every, **popen):
+        starts.append((seed, cpu))
+        seconds, code = plan[seed]
+        result = json.dumps(asdict(run.Result(cell.name, "pg_torchrl", "fake", seed, frames, 1.0, 1.0, 1.0, None,
+                                              None, float(seed), 0.0, 1.0)))
+        script = f"import sys, time; time.sleep({seconds}); print({'RESULT ' + result!r}); sys.exit({code})"
+        return subprocess.Popen([sys.executable, "-c", script], text=True, **popen)
+
+    monkeypatch.setattr(run, "_start", fake_start)
+    runs = [run.Run(cell, "pg_torchrl", seed, 10) for seed in plan]
+    finished = [(r.seed, out) for r, out in run.run_queue(runs, jobs=2, poll_s=0.05)]
+    assert [seed for seed, _ in finished] == [1, 2, 3, 0]  # the long run (seed 0) held one core throughout
+    assert len({cpu for seed, cpu in starts}) == 2 and starts[0][1] != starts[1][1]
+    assert isinstance(finished[1][1], RuntimeError) and "seed 2 failed (exit 1)" in str(finished[1][1])
+    assert [out.final_mean for seed, out in finished if seed != 2] == [1.0, 3.0, 0.0]
+
+
+def test_a_queued_suite_runs_and_resumes(tmp_path):
+    args = ("--suite", "quick", "--cells", "reinforce/CartPole-v1", "--frames", "4000", "--schedule", "queue",
+            "--jobs", "2")
+    stdout, results = harness(tmp_path, *args, "--seeds", "0", "1")
+    assert "queue: 2 runs, 2 at a time" in stdout
+    assert sorted(r["seed"] for r in results) == [0, 1] and all(r["frames"] == 4000 for r in results)
+    stdout, again = harness(tmp_path, *args, "--seeds", "0", "1", "2", "--resume")
+    assert "queue: 1 runs" in stdout and sorted(r["seed"] for r in again) == [0, 1, 2]
+    assert again[:2] == results  # kept as saved
