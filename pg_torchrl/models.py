@@ -70,13 +70,29 @@ class PolicyActor(ProbabilisticActor):
     tensor directly and samples in closed form (:mod:`pg_torchrl._sampling`; otherwise with TorchRL's own
     ``sample_and_log_prob``), skipping the generic dispatch of ``TensorDictSequential`` (docs/benchmarks.md,
     "The fast paths"); the modules, keys and sampler it uses are looked up once, at the first call. Same keys,
-    same values and the same random draws as the stock forward (tested: tests/test_envs.py); every other
-    call (deterministic evaluation, ``get_dist`` in the losses) is the stock one."""
+    same values and the same random draws as the stock forward (tested: tests/test_envs.py). ``get_dist`` (the
+    losses' call) likewise calls the network on the observation tensor and writes its outputs, then builds the
+    distribution as the stock one does. Every other call (deterministic evaluation, a ``tensordict_out``) is
+    the stock one."""
 
-    def forward(self, *args, **kwargs):
+    def _plan(self) -> tuple:
         plan = self.__dict__.get("_short_path")
         if plan is None:  # decided once: the modules, their keys and the distribution are fixed at construction
             plan = self.__dict__["_short_path"] = _short_path(self)
+        return plan
+
+    def get_dist(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs):
+        plan = self._plan()
+        if not plan or tensordict_out is not None or kwargs or self.return_composite or skip_existing():
+            return super().get_dist(tensordict, tensordict_out, **kwargs)
+        net, in_keys, out_keys, prob = plan[:4]
+        out = net(*(tensordict.get(k) for k in in_keys))
+        for key, value in zip(out_keys, out if isinstance(out, tuple) else (out,)):
+            tensordict.set(key, value)
+        return prob.get_dist(tensordict)
+
+    def forward(self, *args, **kwargs):
+        plan = self._plan()
         if not plan or len(args) != 1 or kwargs or not isinstance(args[0], TensorDictBase) or skip_existing():
             return super().forward(*args, **kwargs)  # the stock path (dispatch, skip_existing, tensordict_out)
         net, in_keys, out_keys, prob, sampler, dist_keys, sample_key, log_prob_key = plan

@@ -130,6 +130,34 @@ def test_policy_actor_short_path_equals_the_stock_forward(env_id, dist, closed_f
                 assert torch.equal(ours[key], stock[key]), (str(key), kind, grad)
 
 
+@pytest.mark.parametrize("env_id,dist", [("CartPole-v1", "tanh_normal"), ("Pendulum-v1", "tanh_normal"),
+                                         ("Pendulum-v1", "normal_clipped")])
+def test_policy_actor_get_dist_equals_the_stock_get_dist(env_id, dist):
+    """The losses' call: the same entries written, the same log-probabilities, entropy (where closed) and
+    parameter gradients as ProbabilisticActor.get_dist."""
+    from torchrl.modules import ProbabilisticActor
+
+    from pg_torchrl.models import make_actor
+
+    env = make_env(env_id, 4, seed=0)
+    actor = make_actor(env, continuous_distribution=dist)
+    with torch.no_grad():
+        td = actor(env.reset())
+    results = []
+    for get_dist in (actor.get_dist, lambda t: ProbabilisticActor.get_dist(actor, t)):
+        written = td.select(*actor.in_keys).clone()
+        d = get_dist(written)
+        logp = d.log_prob(td["action"])
+        actor.zero_grad()
+        logp.sum().backward()
+        results.append((set(written.keys(True)), logp.detach(), [p.grad.clone() for p in actor.parameters()],
+                        type(d), d.entropy().detach() if dist != "tanh_normal" else None))
+    (keys, logp, grads, kind, entropy), stock = results
+    assert keys == stock[0] and kind is stock[3] and torch.equal(logp, stock[1])
+    assert all(torch.equal(a, b) for a, b in zip(grads, stock[2]))
+    assert entropy is None or torch.equal(entropy, stock[4])
+
+
 @pytest.mark.parametrize("loc_shape,scale_shape", [((4, 3), (4, 3)), ((4, 3), (3,)), ((1, 3), (4, 3))])
 def test_closed_form_samplers_equal_torchrl_sample_and_log_prob(loc_shape, scale_shape):
     """Both samplers against TorchRL's distributions, with σ as the Gaussian head gives it (the shape of μ)

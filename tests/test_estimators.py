@@ -175,3 +175,31 @@ def test_full_return_with_critic_against_a_loop():
             for t in range(start, end + 1):
                 assert abs(td["advantage"][b, t, 0] - (ret - V[b, t])) < 1e-5
             start = end + 1
+
+
+class _TwoHeads(nn.Module):
+    def forward(self, obs):
+        return obs.sum(-1, keepdim=True), obs.mean(-1, keepdim=True)
+
+
+def test_module_output_equals_the_modules_own_call():
+    """The direct call (a plain TensorDictModule / ValueOperator: its network on the tensors) gives what the
+    module's own call gives, the output picked by key, and leaves the input as it was; a module with a hook
+    of its own is called as it is (the hook runs), as is any other module class."""
+    from tensordict.nn import TensorDictSequential
+
+    from pg_torchrl.value._base import module_output
+
+    td = make_batch()
+    before = td.clone()
+    value = critic()
+    two = TensorDictModule(_TwoHeads(), ["observation"], ["total", "state_value"])
+    seq = TensorDictSequential(value)
+    for net, key in ((value, "state_value"), (two, "state_value"), (two, "total"), (seq, "state_value")):
+        expected = net(td.select("observation")).get(key)
+        assert torch.equal(module_output(net, td, key), expected), (type(net).__name__, key)
+    assert (td == before).all() and set(td.keys(True)) == set(before.keys(True))  # nothing written
+    calls = []
+    value.register_forward_hook(lambda *args: calls.append(1))
+    assert torch.equal(module_output(value, td, "state_value"), value(td.select("observation"))["state_value"])
+    assert len(calls) == 2  # the hooked module was called as a module both times

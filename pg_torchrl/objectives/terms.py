@@ -13,6 +13,7 @@ from torch import Tensor, distributions as d
 from torchrl.modules.distributions.utils import has_analytic_entropy
 
 from pg_torchrl.objectives.functional import critic_loss, explained_variance, k3_kl, standardize
+from pg_torchrl.value._base import module_output
 
 __all__ = ["entropy_of", "batch_and_advantage", "policy_dist", "log_prob", "old_log_prob", "kl", "critic_value",
            "critic_terms", "entropy_terms"]
@@ -134,9 +135,7 @@ def critic_value(loss, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
     needed = [*tensordict.batch_size, 1]
     if list(target.shape) != needed:
         raise ValueError(f"{name(loss, key)} has shape {list(target.shape)}, needs {needed}")
-    value = loss.critic_network(
-        tensordict.select(*loss.critic_network.in_keys, strict=False)
-    ).get(loss.tensor_keys.value)
+    value = module_output(loss.critic_network, tensordict, loss.tensor_keys.value)
     if list(value.shape) != needed:
         raise ValueError(f"the critic's {loss.tensor_keys.value!r} has shape {list(value.shape)}, needs {needed}")
     return value, target

@@ -4,12 +4,26 @@ from __future__ import annotations
 import contextlib
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, skip_existing
 from tensordict.utils import NestedKey
 from torch import Tensor
+from torchrl.modules import ValueOperator
 from torchrl.objectives.value import ValueEstimatorBase
 
 from pg_torchrl.value.functional import check_gamma
+
+
+def module_output(net: TensorDictModuleBase, tensordict: TensorDictBase, key: NestedKey) -> Tensor:
+    """``net(tensordict)[key]``, ``tensordict`` left as it is. A plain ``TensorDictModule`` or ``ValueOperator``
+    (list ``in_keys``, no ``method``, no hooks of its own) has its network called on the input tensors directly:
+    the same values, without TensorDict dispatch (docs/benchmarks.md, "The fast paths"); any other module runs on
+    ``tensordict.select(*net.in_keys)``."""
+    if (type(net) in (TensorDictModule, ValueOperator) and isinstance(net.in_keys, list) and net.method is None
+            and not net.method_kwargs and not net._forward_hooks and not net._forward_pre_hooks
+            and key in net.out_keys and not skip_existing()):
+        out = net.module(*(tensordict.get(k) for k in net.in_keys))
+        return out[net.out_keys.index(key)] if isinstance(out, tuple) else out
+    return net(tensordict.select(*net.in_keys, strict=False)).get(key)
 
 
 class ReturnEstimatorBase(ValueEstimatorBase):
@@ -58,12 +72,11 @@ class ReturnEstimatorBase(ValueEstimatorBase):
         net = self.value_network
         if net is None:
             return self._get(td, key), self._get(td, ("next", key))
-        in_keys = net.in_keys
         with params.to_module(net) if params is not None else contextlib.nullcontext():
-            value = net(td.select(*in_keys, strict=False)).get(key)
+            value = module_output(net, td, key)
         next_params = target_params if target_params is not None else params
         with next_params.to_module(net) if next_params is not None else contextlib.nullcontext():
-            next_value = net(td.get("next").select(*in_keys, strict=False)).get(key)
+            next_value = module_output(net, td.get("next"), key)
         td.set(key, value)
         td.set(("next", key), next_value)
         return value, next_value
