@@ -12,7 +12,7 @@ each evaluation, and over each third of the run the means of what the update log
 - σ̄, the policy's geometric-mean standard deviation, from the Gaussian's entropy
   H = Σⱼ (½ log 2πe + log σⱼ) over the d action dims: σ̄ = exp(H/d − ½ log 2πe) (state-independent log-std);
 - KL, the k3 estimate of D_KL(π_old ‖ π_θ) (``train/kl_approx``); the clip fraction (``train/clip_fraction``);
-  the critic's explained variance (``train/explained_variance``).
+  the critic's explained variance (``train/explained_variance``: the whole batch's, before the update's steps).
 """
 from __future__ import annotations
 

@@ -69,6 +69,29 @@ def test_a_restored_update_continues_exactly():
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
+def test_ppo_and_trpo_log_the_whole_batchs_explained_variance_before_their_steps():
+    """train/explained_variance is 1 − Var[R − V] / Var[R] over the whole batch with the values the estimator
+    stored (SB3's), not the mean of the minibatches' figures; without stored values, the minibatches' mean."""
+    from pg_torchrl.objectives.functional import explained_variance
+
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 4, seed=0)
+    actor, critic = make_actor_critic(env)
+    (data,) = batches(1, actor)
+    update = ppo(actor, critic)
+    batch = data.clone()
+    logs = update(batch)
+    whole = float(explained_variance(batch["state_value"], batch["value_target"]))
+    assert logs["train/explained_variance"] == whole
+    own = data.clone().set("advantage", batch["advantage"]).set("value_target", batch["value_target"])
+    assert "train/explained_variance" in ppo(actor, critic)(own)  # no "state_value": the minibatches' mean
+    trpo_loss = TRPOLoss(actor, critic).make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic,
+                                                                 vectorized=True))
+    batch = data.clone()
+    logs = TRPOUpdate(trpo_loss, torch.optim.Adam(critic.parameters()), epochs=1, num_minibatches=2)(batch)
+    assert logs["train/explained_variance"] == float(explained_variance(batch["state_value"], batch["value_target"]))
+
+
 def test_score_function_update_trains_on_the_finished_transitions_without_the_mask():
     torch.manual_seed(0)
     actor = make_actor(make_env("CartPole-v1", 4, seed=0))

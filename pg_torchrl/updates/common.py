@@ -7,6 +7,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives import LossModule
 
+from pg_torchrl.objectives.functional import explained_variance
+
 __all__ = ["NonFiniteLossError", "gradient_step", "Update"]
 
 
@@ -121,6 +123,17 @@ class Update:
         if force or any(batch.get(k, None) is None for k in needed):
             self.estimator(batch)
         return batch
+
+    def explained_variance(self, batch: TensorDictBase) -> float | None:
+        """``1 − Var[R − V] / Var[R]`` over the whole batch, with the values ``V`` the estimator stored and its
+        targets ``R`` (before this batch's gradient steps; Stable-Baselines3's ``train/explained_variance``), or
+        None when the batch holds no values. The per-minibatch figures of a loss are noisier on small
+        minibatches, and their mean is not the batch's."""
+        keys = self.loss.tensor_keys
+        value, target = batch.get(keys.value, None), batch.get(keys.value_target, None)
+        if value is None or target is None or value.shape != target.shape:
+            return None
+        return float(explained_variance(value.detach(), target.detach()))
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         """The update of the ``index``-th batch (0-based)."""

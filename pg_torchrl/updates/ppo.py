@@ -65,7 +65,9 @@ class PPOUpdate(Update):
         estimator: overrides the loss's value estimator.
 
     Returns (logged): the means of the loss terms and diagnostics over the last epoch's minibatches (over all
-    steps taken when ``target_kl`` is set) as ``train/<name>``, ``train/grad_norm`` (mean), ``ppo/steps``,
+    steps taken when ``target_kl`` is set) as ``train/<name>``, but ``train/explained_variance``: the whole
+    batch's, with the values the estimator stored (:meth:`~pg_torchrl.updates.common.Update.explained_variance`;
+    the minibatches' mean only when the batch holds no values); ``train/grad_norm`` (mean), ``ppo/steps``,
     ``ppo/early_stop``, ``ppo/stop_kl`` (when stopped), ``ppo/clip_epsilon``, ``ppo/lr``.
 
     Example (PPO by hand; see the README for the whole loop)::
@@ -141,6 +143,9 @@ class PPOUpdate(Update):
             if stopped:
                 break
         logs = {f"train/{k}": v / diag_steps for k, v in sums.items()}
+        ev = self.explained_variance(batch)  # the whole batch's, where the minibatches' mean was
+        if ev is not None:
+            logs["train/explained_variance"] = ev
         logs.update({"train/grad_norm": grad_norms / steps if steps else math.nan, "ppo/steps": float(steps),
                      "ppo/early_stop": float(stopped), "ppo/lr": self.optimizer.param_groups[0]["lr"]})
         if isinstance(self.loss, PPOClipLoss):

@@ -39,7 +39,9 @@ class TRPOUpdate(Update):
         estimator: overrides the loss's value estimator.
 
     Returns (logged): ``trpo/accepted``, ``trpo/backtracks``, ``trpo/kl``, ``trpo/improvement``,
-    ``trpo/improvement_ratio``, ``trpo/cg_residual``, ``train/critic_grad_norm``, ``train/loss_critic``.
+    ``trpo/improvement_ratio``, ``trpo/cg_residual``, ``train/critic_grad_norm``, ``train/loss_critic`` and,
+    where the batch holds the estimator's values, ``train/explained_variance`` (the whole batch's, before the
+    critic fit: :meth:`~pg_torchrl.updates.common.Update.explained_variance`).
 
     Example (TRPO by hand, with the README's collector)::
 
@@ -116,4 +118,7 @@ class TRPOUpdate(Update):
             logs["train/critic_grad_norm"] = gradient_step(
                 critic_loss, self.optimizer, self.params, self.max_grad_norm, index + 1)
         logs["train/loss_critic"] = float(critic_loss["loss_critic"].detach())
+        ev = self.explained_variance(batch)  # before the critic fit, as the estimator's values are
+        if ev is not None:
+            logs["train/explained_variance"] = ev
         return logs
