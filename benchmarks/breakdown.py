@@ -23,11 +23,12 @@ Parts (1 torch thread, CartPole-v1):
   trpo-fps     TRPO training frames/s on CartPole-v1 with configs/trpo_cartpole.yaml's settings on both
                sides (8 envs × 256 steps per update; the harness's TRPO cell runs each side's own tuned
                settings instead), 51,200 frames, rounds interleaved
-  collector, finite-check, minibatch, compile
+  collector, finite-check, minibatch, direct-calls, compile
                the fast paths against their references (benchmarks/fast_paths.py: the fused transforms on
                Hopper × 1 against TorchRL's and a plain loop, the finite check's cost on CartPole × 8, the PPO
-               minibatch step against bare torch and Adam fused against foreach, optim.compile's PPO update
-               against the eager one on CartPole and Hopper)
+               minibatch step against bare torch and Adam fused against foreach, the losses' direct network
+               calls and one parameter group against the stock calls and one group per network,
+               optim.compile's PPO update against the eager one on CartPole and Hopper)
 """
 from __future__ import annotations
 
@@ -378,7 +379,8 @@ def _fast_path(name: str):
 PARTS = {"overhead": part_overhead, "plain-loop": part_plain_loop, "backends": part_backends,
          "shape-checks": part_shape_checks, "trpo-update": part_trpo_update, "trpo-fps": part_trpo_fps,
          "collector": _fast_path("part_collector"), "finite-check": _fast_path("part_finite_check"),
-         "minibatch": _fast_path("part_minibatch"), "compile": _fast_path("part_compile")}
+         "minibatch": _fast_path("part_minibatch"), "direct-calls": _fast_path("part_direct_calls"),
+         "compile": _fast_path("part_compile")}
 
 
 def main(argv=None):

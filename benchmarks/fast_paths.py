@@ -9,6 +9,11 @@ interleaved, medians):
   minibatch    one PPO minibatch step (256 of 2048, configs/ppo_cartpole.yaml's loss: slice, loss, backward,
                clip, Adam) as PPOUpdate runs it, against bare torch on the same networks and tensors; and
                Adam fused=True against foreach=True (the same step)
+  direct-calls the losses' and estimators' direct network calls (PolicyActor.get_dist, value._base.module_output)
+               against the stock TensorDict calls (patched back in, same process): an A2C update
+               (configs/a2c_{hopper,cartpole}.yaml, one 5-step batch) and a PPO minibatch step
+               (configs/ppo_{hopper,cartpole}.yaml's minibatch size); and each config's optimizer step
+               with one parameter group for both networks (equal rates) against one per network
   compile      optim.compile: one whole PPO update (configs/ppo_cartpole.yaml and configs/ppo_hopper.yaml:
                GAE, epochs × minibatches) eager against torch.compile'd (inductor), both from the same
                parameters on the same batches; the first compiled update with an empty code cache and with a
@@ -20,7 +25,7 @@ import torch
 
 from benchmarks.breakdown import _interleaved
 
-__all__ = ["part_collector", "part_finite_check", "part_minibatch", "part_compile"]
+__all__ = ["part_collector", "part_finite_check", "part_minibatch", "part_direct_calls", "part_compile"]
 
 
 def _collector(env, actor, frames):
@@ -151,6 +156,84 @@ def part_minibatch(rounds: int, n: int = 2048, size: int = 256) -> None:
            [("pg_torchrl (Minibatches + loss.terms + gradient_step), Adam fused", m["ours"], m["plain"]),
             ("the same, Adam foreach", m["ours_foreach"], m["plain"]),
             ("bare torch, Adam fused", m["plain"], m["plain"])], "bare torch")
+
+
+def part_direct_calls(rounds: int, configs=("a2c_hopper.yaml", "a2c_cartpole.yaml", "ppo_hopper.yaml",
+                                            "ppo_cartpole.yaml")) -> None:
+    import tempfile
+
+    from torchrl.modules import ProbabilisticActor
+
+    from benchmarks.breakdown import CONFIGS, QUIET
+    from pg_torchrl import models
+    from pg_torchrl.app.collectors import make_collector
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
+    from pg_torchrl.objectives import terms
+    from pg_torchrl.updates import gradient_step
+    from pg_torchrl.value import _base
+
+    direct = (models.PolicyActor.get_dist, _base.module_output)
+
+    def stock_output(net, td, key):
+        return net(td.select(*net.in_keys, strict=False)).get(key)
+
+    def calls(on: bool) -> None:
+        models.PolicyActor.get_dist = direct[0] if on else ProbabilisticActor.get_dist
+        _base.module_output = terms.module_output = direct[1] if on else stock_output
+
+    rows = []
+    try:
+        for config in configs:
+            cfg = load_config(CONFIGS / config, QUIET)
+            t = Trainer(cfg, run_dir=tempfile.mkdtemp())
+            fpb = cfg.collector.frames_per_batch
+            c = make_collector(cfg, t.env, t.actor, total_frames=fpb, frames=0, make_worker_env=t.parts.make_worker_env)
+            batch = next(iter(c))
+            c.shutdown()
+            u = t.update
+            u.lr_schedule = None
+            for group in u.optimizer.param_groups:
+                group["lr"] = 1e-9  # the parameters stay (nearly) where they are over the timed steps
+            if cfg.algorithm == "a2c":
+                what = f"A2C update ({fpb} frames)"
+
+                def step():
+                    u(batch.clone())
+            else:
+                u.estimate(batch)
+                mb = batch.reshape(-1)[: fpb // cfg.optim.num_minibatches].select(*u.loss.in_keys)
+                what = f"PPO minibatch step ({mb.numel()} of {fpb})"
+
+                def step():
+                    gradient_step(u.loss.terms(mb, diagnostics=False), u.optimizer, u.params, cfg.optim.max_grad_norm, 1)
+
+            def with_calls(on):
+                def run():
+                    calls(on)
+                    step()
+                return run
+
+            m = _interleaved({"direct": with_calls(True), "stock": with_calls(False)}, rounds, calls=100)
+            calls(True)
+            step()  # the gradients the optimizer steps below read
+            one = u.optimizer
+            actor_ids = {id(p) for p in t.actor.parameters()}
+            split = [[p for p in u.params if id(p) in actor_ids], [p for p in u.params if id(p) not in actor_ids]]
+            settings = {k: v for k, v in one.param_groups[0].items() if k != "params"}
+            two = type(one)([{"params": p} for p in split if p], **settings)
+            g = _interleaved({"one": one.step, "two": two.step}, rounds, calls=200)
+            rows.append((config, what, m, g))
+            t.close()
+    finally:
+        calls(True)
+    print(f"## direct network calls and one parameter group: ms, median of {rounds} interleaved rounds\n\n"
+          "| config | what | stock calls | direct calls | ratio | optimizer step, one group per network | one group "
+          "| ratio |\n|---|---|---:|---:|---:|---:|---:|---:|")
+    for config, what, m, g in rows:
+        print(f"| {config} | {what} | {m['stock']:.3f} | {m['direct']:.3f} | {m['direct'] / m['stock']:.2f}× | "
+              f"{g['two']:.3f} | {g['one']:.3f} | {g['one'] / g['two']:.2f}× |")
+    print()
 
 
 def part_compile(rounds: int, configs=("ppo_cartpole.yaml", "ppo_hopper.yaml"), batches: int = 4) -> None:

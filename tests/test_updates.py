@@ -137,7 +137,7 @@ def test_gradient_step_defaults_to_the_optimizers_parameters():
 
 def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     """a2c.anneal_lr: the ``i``-th batch steps with lr₀ · (1 − (i + 1)·frames_per_batch / total) (SB3's
-    progress_remaining after the rollout), both groups; off: constant."""
+    progress_remaining after the rollout), every parameter group; off: constant."""
     from pg_torchrl.app.trainer import Trainer
 
     common = ["logger.backend=none", "collector.total_frames=200", "eval.episodes=1"]
@@ -152,8 +152,8 @@ def test_the_a2c_update_anneals_the_learning_rate_as_rl_zoo_lin(tmp_path):
     lr0 = 7e-4
     annealed = [lrs for a, lrs in seen if a]
     assert [round(lrs[0] / lr0, 6) for lrs in annealed] == [0.8, 0.6, 0.4, 0.2, 0.0]
-    assert all(lrs[0] == lrs[1] for lrs in annealed)
-    assert all(lrs == [lr0, lr0] for a, lrs in seen if not a)
+    assert all(len(set(lrs)) == 1 for lrs in annealed)
+    assert all(set(lrs) == {lr0} for a, lrs in seen if not a)
 
 
 def _compiled_pair(build, n_batches=3):
@@ -224,3 +224,52 @@ def test_a_compiled_trpo_update_compiles_the_critic_fit_only_and_matches_the_eag
         for k in ("trpo/kl", "trpo/improvement", "train/loss_critic"):
             assert c[k] == pytest.approx(e[k], rel=1e-5, abs=1e-6), k
     assert counter.frame_count == 1  # critic_loss; the trust-region step (a double backward) stays eager
+
+
+def test_one_parameter_group_at_equal_rates_steps_as_two_and_loads_a_two_group_checkpoint():
+    """The trainer's optimizer holds one group when the actor's and critic's rates are equal (two otherwise): the
+    same steps, to the bit, as one group per network; and an update saved with one group per network (earlier
+    versions) continues exactly in a one-group optimizer."""
+    from pg_torchrl.app.algorithms import network_groups
+    from pg_torchrl.app.config import load_config
+    from conftest import CONFIGS
+
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 4, seed=0)
+    actor, critic = make_actor_critic(env)
+    cfg = load_config(CONFIGS / "ppo_cartpole.yaml")
+    assert [len(p) for p, _ in network_groups(cfg, actor, critic)] == [len(list(actor.parameters())) +
+                                                                       len(list(critic.parameters()))]
+    other = load_config(CONFIGS / "ppo_cartpole.yaml", ["optim.critic_lr=5e-4"])
+    assert [lr for _, lr in network_groups(other, actor, critic)] == [1e-3, 5e-4]
+    data = batches(3, actor)
+    start = copy.deepcopy((actor.state_dict(), critic.state_dict()))
+
+    def update(groups: int):
+        loss = PPOClipLoss(actor, critic, normalize_advantage=True)
+        loss.make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
+        params = [list(actor.parameters()), list(critic.parameters())]
+        pg = [{"params": p} for p in params] if groups == 2 else [{"params": params[0] + params[1]}]
+        return PPOUpdate(loss, torch.optim.Adam(pg, lr=1e-3, fused=True), epochs=2, num_minibatches=4)
+
+    finals = []
+    for groups in (2, 1):
+        actor.load_state_dict(start[0]), critic.load_state_dict(start[1])
+        u = update(groups)
+        for i, b in enumerate(data[:2]):
+            torch.manual_seed(i)
+            u(b.clone())
+        saved = copy.deepcopy((u.state_dict(), actor.state_dict(), critic.state_dict()))
+        torch.manual_seed(2)
+        u(data[2].clone())
+        finals.append([p.detach().clone() for p in [*actor.parameters(), *critic.parameters()]])
+        if groups == 2:
+            two_group_save = saved
+    assert all(torch.equal(a, b) for a, b in zip(*finals))  # one group steps as two
+    actor.load_state_dict(two_group_save[1]), critic.load_state_dict(two_group_save[2])
+    merged = update(1)
+    merged.load_state_dict(two_group_save[0])
+    assert len(merged.optimizer.param_groups) == 1 and merged.updates == 2
+    torch.manual_seed(2)
+    merged(data[2].clone())
+    assert all(torch.equal(a, p) for a, p in zip(finals[0], [*actor.parameters(), *critic.parameters()]))

@@ -146,5 +146,19 @@ class Update:
         return {"optimizer": self.optimizer.state_dict(), "updates": self.updates}
 
     def load_state_dict(self, state: dict) -> None:
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.optimizer.load_state_dict(_groups_as(state["optimizer"], self.optimizer))
         self.updates = state["updates"]
+
+
+def _groups_as(saved: dict, optimizer: torch.optim.Optimizer) -> dict:
+    """``saved`` (an optimizer's ``state_dict``) with its parameter groups merged into ``optimizer``'s one group
+    when it holds several with the same settings (a checkpoint of a version that kept one group per network
+    at equal rates): the parameters keep their order and their state. Otherwise ``saved`` as it is."""
+    groups = saved["param_groups"]
+    if len(optimizer.param_groups) != 1 or len(groups) < 2:
+        return saved
+    settings = [{k: v for k, v in g.items() if k not in ("params", "initial_lr")} for g in groups]
+    if any(s != settings[0] for s in settings[1:]):
+        return saved  # different rates: the optimizer's own error says what differs
+    merged = {**groups[0], "params": [i for g in groups for i in g["params"]]}
+    return {**saved, "param_groups": [merged]}

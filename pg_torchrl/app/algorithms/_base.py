@@ -101,14 +101,18 @@ def make_optimizer(cfg, groups):
 
 
 def network_groups(cfg, actor, critic) -> list:
-    """One parameter group per network: the actor at ``optim.lr``, the critic at ``optim.critic_lr``
-    (α_actor, α_critic). Layers shared by both train at the actor's rate."""
+    """The actor at ``optim.lr``, the critic at ``optim.critic_lr`` (α_actor, α_critic): one parameter group per
+    rate — one for both networks when the rates are equal, so that the optimizer's step is one kernel call, not
+    one per network (the actor's parameters first either way). Layers shared by both train at the actor's rate."""
     actor_params = list(actor.parameters())
-    groups = [(actor_params, cfg.optim.lr)]
-    if critic is not None:
-        seen = {id(p) for p in actor_params}
-        groups.append(([p for p in critic.parameters() if id(p) not in seen], cfg.optim.critic_lr or cfg.optim.lr))
-    return groups
+    if critic is None:
+        return [(actor_params, cfg.optim.lr)]
+    seen = {id(p) for p in actor_params}
+    critic_params = [p for p in critic.parameters() if id(p) not in seen]
+    critic_lr = cfg.optim.critic_lr or cfg.optim.lr
+    if critic_lr == cfg.optim.lr:
+        return [(actor_params + critic_params, cfg.optim.lr)]
+    return [(actor_params, cfg.optim.lr), (critic_params, critic_lr)]
 
 
 def loss_kwargs(cfg) -> dict:
