@@ -87,6 +87,22 @@ def test_profile_overhead_prints_both_rows_with_their_ratios():
         assert ours > 0 and plain > 0 and abs(ratio - ours / plain) < 0.005 + ratio * (5e-4 / ours + 5e-4 / plain)
 
 
+def test_direct_calls_part_times_both_paths_and_puts_the_stock_calls_back(capsys):
+    """In this process, one round on CartPole: a row with both timings and their ratio, and afterwards the direct
+    calls are the ones in place again."""
+    from benchmarks.fast_paths import part_direct_calls
+    from pg_torchrl import models
+    from pg_torchrl.objectives import terms
+    from pg_torchrl.value import _base
+
+    before = (models.PolicyActor.get_dist, _base.module_output, terms.module_output)
+    part_direct_calls(1, configs=("a2c_cartpole.yaml",))
+    (row,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| a2c_cartpole.yaml")]
+    stock, direct, ratio, two, one, group_ratio = (float(x.strip().rstrip("×")) for x in row.split("|")[3:9])
+    assert min(stock, direct, two, one) > 0 and abs(ratio - direct / stock) < 0.01 and abs(group_ratio - one / two) < 0.02
+    assert (models.PolicyActor.get_dist, _base.module_output, terms.module_output) == before
+
+
 def test_profile_rejects_an_unknown_part(capsys):
     from benchmarks import breakdown
 
