@@ -206,7 +206,8 @@ def part_direct_calls(rounds: int, configs=("a2c_hopper.yaml", "a2c_cartpole.yam
                 what = f"PPO minibatch step ({mb.numel()} of {fpb})"
 
                 def step():
-                    gradient_step(u.loss.terms(mb, diagnostics=False), u.optimizer, u.params, cfg.optim.max_grad_norm, 1)
+                    gradient_step(u.loss.terms(mb, diagnostics=False), u.optimizer, u.params,
+                                  cfg.optim.max_grad_norm, 1)
 
             def with_calls(on):
                 def run():

@@ -99,7 +99,8 @@ def test_direct_calls_part_times_both_paths_and_puts_the_stock_calls_back(capsys
     part_direct_calls(1, configs=("a2c_cartpole.yaml",))
     (row,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| a2c_cartpole.yaml")]
     stock, direct, ratio, two, one, group_ratio = (float(x.strip().rstrip("×")) for x in row.split("|")[3:9])
-    assert min(stock, direct, two, one) > 0 and abs(ratio - direct / stock) < 0.01 and abs(group_ratio - one / two) < 0.02
+    assert min(stock, direct, two, one) > 0
+    assert abs(ratio - direct / stock) < 0.01 and abs(group_ratio - one / two) < 0.02
     assert (models.PolicyActor.get_dist, _base.module_output, terms.module_output) == before
 
 

@@ -211,8 +211,8 @@ def test_resume_is_exact_on_the_other_envs_of_the_configs(config, frames, stop_a
 def test_resume_is_exact_with_optim_compile(tmp_path):
     """With ``optim.compile`` on, the resumed trainer's loss is compiled again — its kernels come from the cache
     the first run filled — and the run ends bit-identical to the same run uninterrupted."""
-    whole, resumed = whole_and_resumed(CONFIGS / "ppo_cartpole.yaml", ["collector.total_frames=2048", "optim.compile=true",
-                                                                     *RESUMABLE], tmp_path, stop_after=2)
+    overrides = ["collector.total_frames=2048", "optim.compile=true", *RESUMABLE]
+    whole, resumed = whole_and_resumed(CONFIGS / "ppo_cartpole.yaml", overrides, tmp_path, stop_after=2)
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())
     same_logs(tmp_path / "whole", tmp_path / "cut")
