@@ -9,7 +9,7 @@
 # RL Zoo -> ours: n_envs 1, n_steps 512 -> collector.frames_per_batch 512; batch_size 32 ->
 # optim.num_minibatches 16; n_epochs 5 -> optim.epochs; gamma 0.999; gae_lambda 0.99 -> estimator.lmbda;
 # learning_rate 9.80828e-5 (constant) -> optim.lr and optim.critic_lr (SB3: one Adam, eps 1e-5, over both
-# networks; ours: one Adam, two parameter groups at the same rate); ent_coef -> loss.entropy_coeff;
+# networks; ours: one Adam, one parameter group for both at the same rate); ent_coef -> loss.entropy_coeff;
 # vf_coef -> loss.critic_coeff; clip_range 0.2 -> ppo.clip_epsilon; max_grad_norm 0.7; normalize_advantage
 # (SB3 default true, per minibatch);
 # policy_kwargs log_std_init=-2, ortho_init=False (PyTorch's default init -> model.init: default),

@@ -7,7 +7,7 @@
 # num_minibatches 32, update_epochs 10; norm_adv (per minibatch); clip_coef 0.2 -> ppo.clip_epsilon, and
 # clip_vloss with the same 0.2 -> ppo.clip_value (the pessimistic max of the two squared errors, as ours);
 # ent_coef 0; vf_coef 0.5 on CleanRL's 0.5·mean((V − R)²) -> loss.critic_coeff 0.25 on our mean((V − R)²);
-# max_grad_norm 0.5; one Adam, eps 1e-5, over both networks (ours: two groups at the same rate).
+# max_grad_norm 0.5; one Adam, eps 1e-5, over both networks (ours too: one parameter group at the same rate).
 # Wrappers: ClipAction -> model.continuous_distribution: normal_clipped (the sample's log-prob trained);
 # NormalizeObservation + clip ±10 -> env.running_obs_norm (clip 10); NormalizeReward(γ) + clip ±10 ->
 # env.normalize_reward (the same return-based rule, clip 10).

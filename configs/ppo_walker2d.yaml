@@ -9,7 +9,7 @@
 # RL Zoo -> ours: n_envs 1, n_steps 512 -> collector.frames_per_batch 512; batch_size 32 ->
 # optim.num_minibatches 16; n_epochs 20 -> optim.epochs; gamma 0.99; gae_lambda 0.95 -> estimator.lmbda;
 # learning_rate 5.05041e-5 (constant) -> optim.lr and optim.critic_lr (SB3: one Adam, eps 1e-5, over both
-# networks; ours: one Adam, two parameter groups at the same rate); ent_coef -> loss.entropy_coeff;
+# networks; ours: one Adam, one parameter group for both at the same rate); ent_coef -> loss.entropy_coeff;
 # vf_coef -> loss.critic_coeff; clip_range 0.1 -> ppo.clip_epsilon; max_grad_norm 1.0; normalize_advantage
 # (SB3 default true, per minibatch);
 # no policy_kwargs: SB3's defaults, log_std_init 0, ortho_init True (-> model.init: orthogonal), Tanh,
