@@ -5,8 +5,8 @@ Why not ``GymEnv(num_envs=...)``: on a 2-core machine its subprocesses are the s
 many envs per call in one process. :class:`VectorGymEnv` steps a gymnasium ``VectorEnv`` — CartPole's
 numpy-vectorized ``CartPoleVectorEnv``, or a ``SyncVectorEnv`` for any other id (stepped by its own step
 without merging the sub-envs' infos, which are not used: :func:`~pg_torchrl.envs.compat.sync_vector_step`) —
-with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any batched env, and ``terminated`` /
-``truncated`` are kept apart. It also keeps each episode's running true return and length
+with autoreset disabled, so TorchRL's collector drives the (partial) resets as it does for any batched env,
+and ``terminated`` / ``truncated`` are kept apart. It also keeps each episode's running true return and length
 (``"episode_reward"``, ``"step_count"``, what TorchRL's ``RewardSum`` and ``StepCounter`` transforms write)
 in numpy, which is cheaper than the two transforms (docs/benchmarks.md, "The fast paths and what they were
 measured to save"). The run's per-step transforms (shaping, reward and observation normalization) run
