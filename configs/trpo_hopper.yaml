@@ -8,15 +8,18 @@
 # and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
 # RL Zoo's MuJoCo TRPO entries inherit its pybullet defaults: n_envs 2, n_steps 1024 ->
 # collector.frames_per_batch 2048; gamma 0.99; gae_lambda 0.95; cg_max_steps 25 -> trpo.cg_iterations;
-# cg_damping 0.1 -> trpo.damping; sub_sampling_factor 1 -> trpo.fisher_subsample;
-# target_kl 0.01 (sb3-contrib default)
-# -> trpo.max_kl; n_critic_updates 20 -> optim.epochs 20 over batch_size 128 -> optim.num_minibatches 16;
+# sub_sampling_factor 1 -> trpo.fisher_subsample; target_kl 0.01 (sb3-contrib default) -> trpo.max_kl 0.03 and
+# cg_damping 0.1 -> trpo.damping 0.3, both times Hopper's 3 action dims: sb3-contrib's KL is the mean
+# over the action dims (ours: their sum, the true KL), so its step solves (F/3 + 0.1·I) x = g within
+# KL/3 ≤ 0.01, the same step as ours with these two (tests/test_sb3_parity.py);
+# n_critic_updates 20 -> optim.epochs 20 over batch_size 128 -> optim.num_minibatches 16;
 # learning_rate 1e-3 -> optim.critic_lr (the critic's Adam, eps 1e-5; sb3-contrib clips no
 # gradient -> optim.max_grad_norm null); line search 0.8 × 10 (sb3-contrib defaults) -> trpo.backtrack_coeff /
 # max_backtracks; normalize_advantage true (whole batch); policy: SB3's defaults (Tanh, [64, 64] separate,
 # orthogonal init, log_std_init 0).
 # n_timesteps 1e6 -> 1001472 (whole batches of 2048; sb3-contrib also finishes its last rollout there).
-# Not mapped otherwise: nothing known (the CG residual tolerance is 1e-10 on both sides).
+# Not mapped otherwise (small): sb3-contrib's line search reads KL(π_θ ‖ π_old), ours KL(π_old ‖ π_θ) (equal to
+# second order); its conjugate gradient starts at 1e-4·N(0, I), ours at 0 (residual tolerance 1e-10 both).
 algorithm: trpo
 seed: 0
 env:
@@ -41,9 +44,9 @@ model:
   init_log_std: 0.0
   init: orthogonal
 trpo:
-  max_kl: 0.01
+  max_kl: 0.03
   cg_iterations: 25
-  damping: 0.1
+  damping: 0.3
   backtrack_coeff: 0.8
   max_backtracks: 10
   line_search: true

@@ -1,6 +1,7 @@
 """TRPO: the natural-gradient trust-region step on the surrogate; the critic fit by its own optimizer."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pg_torchrl.app.algorithms._base import (Algorithm, Peer, Require, loss_kwargs, make_optimizer, optim_kwargs,
@@ -45,13 +46,28 @@ def check(cfg, require: Require) -> None:
         require(getattr(t, key) >= 1, f"trpo.{key}", getattr(t, key), "an integer >= 1")
 
 
+def kl_dims(env_id: str) -> int:
+    """The number of action dimensions d that sb3-contrib's TRPO averages its KL over: it takes the mean of
+    torch's per-dimension ``Normal`` KL over the batch *and* the d dimensions of a Box action, so that its
+    ``target_kl`` bounds D̄_KL / d, where ours bounds D̄_KL (summed over the dimensions, the paper's). A
+    discrete action's KL is one number per state: d = 1."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    space = env.action_space
+    env.close()
+    return int(math.prod(space.shape)) if isinstance(space, gym.spaces.Box) else 1
+
+
 def peer_kwargs(cfg) -> dict:
-    """sb3-contrib's ``TRPO``: its ``learning_rate`` is the critic's, its ``target_kl`` our δ."""
-    t = cfg.trpo
+    """sb3-contrib's ``TRPO``: its ``learning_rate`` is the critic's. Its trust region and damping are ours
+    over d (:func:`kl_dims`): it solves (F/d + λ_sb3·I) x = g and bounds D̄_KL/d ≤ δ_sb3, the same step as
+    ours with δ = d·δ_sb3 and λ = d·λ_sb3 (tested: tests/test_sb3_parity.py)."""
+    t, d = cfg.trpo, kl_dims(cfg.env.id)
     return dict(rollout_kwargs(cfg), learning_rate=cfg.optim.critic_lr or cfg.optim.lr,
                 batch_size=cfg.collector.frames_per_batch // cfg.optim.num_minibatches,
-                n_critic_updates=cfg.optim.epochs, target_kl=t.max_kl, cg_max_steps=t.cg_iterations,
-                cg_damping=t.damping, line_search_shrinking_factor=t.backtrack_coeff,
+                n_critic_updates=cfg.optim.epochs, target_kl=round(t.max_kl / d, 12), cg_max_steps=t.cg_iterations,
+                cg_damping=round(t.damping / d, 12), line_search_shrinking_factor=t.backtrack_coeff,
                 line_search_max_iter=t.max_backtracks, sub_sampling_factor=t.fisher_subsample)
 
 
