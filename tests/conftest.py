@@ -47,7 +47,7 @@ RESUMABLE = ("logger.progress=false", "logger.checkpoint_interval=1", "eval.inte
 
 INTEGRATION_FILES = frozenset({
     "test_benchmarks.py", "test_cuda.py", "test_envpool.py", "test_envs.py", "test_files_and_cli.py",
-    "test_mujoco.py", "test_own_env.py", "test_readme.py", "test_resume.py", "test_trainer.py",
+    "test_mujoco.py", "test_own_env.py", "test_readme.py", "test_resume.py", "test_sb3_parity.py", "test_trainer.py",
     "test_tutorials.py", "test_workers.py"})
 TIERS = ("unit", "integration", "learning")
 
