@@ -35,8 +35,9 @@ Settings: ours are the configs named per cell (``configs/``); the peers use RL Z
 hyperparameters for that (algorithm, env) (rl-baselines3-zoo ``hyperparams/{ppo,a2c,trpo}.yml``), with
 VecNormalize where RL Zoo sets ``normalize`` (the γ of its return: the algorithm's, as RL Zoo passes it); RL
 Zoo's gSDE entries (Pendulum, MountainCarContinuous) run with gSDE on the SB3 side. REINFORCE has no SB3 peer.
-Where our config does the peer's computation (``Cell.same_settings``: PPO and A2C on CartPole) frames/s
-compares like with like; elsewhere it compares two tuned setups. Every table row names its env implementation:
+Where our config does the peer's computation (``Cell.same_settings``: PPO and A2C on CartPole, and the nine
+MuJoCo cells, whose updates tests/test_sb3_parity.py finds equal to the peers') frames/s compares like with
+like; elsewhere it compares two tuned setups. Every table row names its env implementation:
 ours steps gymnasium's envs through ``VectorGymEnv`` (numpy ``CartPoleVectorEnv`` for CartPole, a ``SyncVectorEnv``
 otherwise), SB3 gymnasium's envs through ``DummyVecEnv``, TorchRL-native a ``SerialEnv`` of ``GymEnv``.
 """
@@ -138,7 +139,7 @@ CELLS = [
          {"quick": 10240, "full": 102400}),
     # MuJoCo (the mujoco extra), rl-baselines3-zoo @ 22e3ff2 hyperparams/{ppo,trpo,a2c}.yml, the -v4 entries
     *[Cell("ppo", f"{env}-v5", f"ppo_{env.lower()}.yaml", 51200, {"mujoco": 1000448, "speed": 51200},
-           dict(normalize=True, n_envs=1, n_steps=512, **zoo)) for env, zoo in (
+           dict(normalize=True, n_envs=1, n_steps=512, **zoo), same_settings=True) for env, zoo in (
         ("Hopper", dict(batch_size=32, gamma=0.999, learning_rate=9.80828e-05, ent_coef=0.00229519, clip_range=0.2,
                         n_epochs=5, gae_lambda=0.99, max_grad_norm=0.7, vf_coef=0.835671, policy_kwargs=_ZOO_256)),
         ("HalfCheetah", dict(batch_size=64, gamma=0.98, learning_rate=2.0633e-05, ent_coef=0.000401762,
@@ -151,10 +152,10 @@ CELLS = [
     *[Cell("trpo", f"{env}-v5", f"trpo_{env.lower()}.yaml", 51200, {"mujoco": 1001472, "speed": 51200},
            dict(normalize=True, n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95,
                 sub_sampling_factor=1, cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
-                **({"target_kl": 0.04} if env == "HalfCheetah" else {})))
+                **({"target_kl": 0.04} if env == "HalfCheetah" else {})), same_settings=True)
       for env in ("Hopper", "HalfCheetah", "Walker2d")],
     *[Cell("a2c", f"{env}-v5", f"a2c_{env.lower()}.yaml", 51200, {"mujoco": 1000000, "speed": 51200},
-           dict(normalize=True, n_envs=1))
+           dict(normalize=True, n_envs=1), same_settings=True)
       for env in ("Hopper", "HalfCheetah", "Walker2d")],
 ]
 CELLS_BY_NAME = {c.name: c for c in CELLS}
