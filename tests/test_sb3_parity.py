@@ -1,10 +1,11 @@
 """Our update rules and estimator against Stable-Baselines3's / sb3-contrib's own on the same data: SB3 collects
-one rollout (Walker2d-v5 under a 15-step time limit, so that it holds terminations and truncations), both
-start from the same weights, our config maps to the peer's kwargs through the registry (``Peer.kwargs``), and
-our minibatches are SB3's (its ``np.random.permutation`` of each epoch, recorded). After PPO's 20 × 4
-minibatch steps, A2C's RMSprop step and TRPO's trust-region step with its critic fit, every weight agrees with
-SB3's to float32 rounding (TRPO once its δ and λ are mapped per action dim: ``trpo.kl_dims``); the configs'
-estimator (TorchRL's vectorized GAE) gives SB3's advantages and returns, truncations bootstrapped."""
+one rollout (Walker2d-v5 and CartPole-v1 under a 15-step time limit, so that it holds terminations and
+truncations), both start from the same weights, our config maps to the peer's kwargs through the registry
+(``Peer.kwargs``), and our minibatches are SB3's (its ``np.random.permutation`` of each epoch, recorded). After
+PPO's epochs of minibatch steps (on CartPole with the learning rate and ε annealed), A2C's RMSprop step and
+TRPO's trust-region step with its critic fit, every weight agrees with SB3's to float32 rounding (TRPO on
+Walker2d once its δ and λ are mapped per action dim: ``trpo.kl_dims``); the configs' estimator (TorchRL's
+vectorized GAE) gives SB3's advantages and returns, truncations bootstrapped."""
 import numpy as np
 import pytest
 import torch
@@ -28,6 +29,11 @@ SMALL = {  # small batches of the shipped configs (everything else as shipped)
     "ppo": ("ppo_walker2d.yaml", ["collector.frames_per_batch=64", "optim.num_minibatches=4"]),
     "a2c": ("a2c_walker2d.yaml", []),
     "trpo": ("trpo_walker2d.yaml", ["collector.frames_per_batch=256", "optim.num_minibatches=4", "optim.epochs=3"]),
+    # discrete actions; PPO's learning rate and ε annealed (the first batch's factor, 1 − 256/4096, on both sides)
+    "ppo_cartpole": ("ppo_cartpole.yaml", []),
+    # its critic's Adam at SB3's ε (the config keeps torch's 1e-8; SB3's policies take 1e-5)
+    "trpo_cartpole": ("trpo_cartpole.yaml", ["collector.frames_per_batch=256", "optim.num_minibatches=4",
+                                             "optim.epochs=3", "optim.eps=1e-5"]),
 }
 
 
@@ -49,20 +55,25 @@ class Recorder(BaseCallback):
         return True
 
 
-def setup(algorithm: str, mapping=None):
-    """(cfg, our actor, critic, loss, update, the SB3 model) with SB3's weights copied into ours, and one SB3
-    rollout collected (its recorder's steps)."""
-    config, overrides = SMALL[algorithm]
+def setup(case: str, mapping=None):
+    """(cfg, our actor, critic, loss, update, the SB3 model) with SB3's weights copied into ours (so neither
+    side's initialization matters), and one SB3 rollout collected (its recorder's steps)."""
+    config, overrides = SMALL[case]
     cfg = load_config(CONFIGS / config, [*overrides, "collector.total_frames=4096"])
-    entry = ALGORITHMS[algorithm]
+    entry = ALGORITHMS[cfg.algorithm]
     kwargs = (mapping or entry.peer.kwargs)(cfg)
     n_envs = kwargs.pop("n_envs")
     kwargs.pop("clip_range_vf", None)
+    for key, value in list(kwargs.items()):  # {"linear": x}: SB3's schedule of the remaining progress
+        if isinstance(value, dict):
+            kwargs[key] = lambda progress, start=value["linear"]: progress * start
     venv = VecNormalize(DummyVecEnv([lambda: gym.make(cfg.env.id, max_episode_steps=15)] * n_envs),
                         gamma=cfg.estimator.gamma)
     m = cfg.model
-    assert (m.activation, m.init, m.continuous_distribution) == ("tanh", "orthogonal", "normal_clipped")
-    policy = dict(net_arch=dict(pi=list(m.hidden_sizes), vf=list(m.hidden_sizes)), log_std_init=m.init_log_std)
+    assert m.activation == "tanh" and not m.shared  # SB3's default MlpPolicy: Tanh, separate networks
+    if isinstance(venv.action_space, gym.spaces.Box):
+        assert m.continuous_distribution == "normal_clipped"  # SB3's default Box policy
+    policy = dict(net_arch=dict(pi=list(m.hidden_sizes), vf=list(m.hidden_sizes)))
     model = load_peer(entry.peer.cls)("MlpPolicy", venv, seed=0, device="cpu", policy_kwargs=policy, **kwargs)
     parts = build_parts(cfg)
     loss = entry.loss(parts.actor, parts.critic, cfg).make_value_estimator(make_estimator(cfg.estimator,
@@ -72,9 +83,10 @@ def setup(algorithm: str, mapping=None):
         for ours, theirs in layers(parts.actor, parts.critic, model.policy):
             ours.copy_(theirs)
     recorder = Recorder()
-    model._setup_learn(cfg.collector.frames_per_batch, None)
+    model._setup_learn(cfg.collector.total_frames, None)
     model.collect_rollouts(model.env, model._init_callback(recorder), model.rollout_buffer,
                            n_rollout_steps=kwargs["n_steps"])
+    model._update_current_progress_remaining(model.num_timesteps, cfg.collector.total_frames)  # as learn() does
     return cfg, parts.actor, parts.critic, loss, update, model, recorder.steps
 
 
@@ -84,14 +96,14 @@ def load_peer(path: str):
 
 
 def layers(actor, critic, policy) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """(ours, SB3's) for every weight, bias and the log-std."""
-    head = actor.module[0].module
+    """(ours, SB3's) for every weight and bias, and the log-std of a Gaussian policy."""
+    head = actor.module[0].module  # a Gaussian head (its MLP .net, .log_std) or the logits' MLP
     linears = lambda m: [x for x in m.modules() if isinstance(x, torch.nn.Linear)]
     theirs = [*linears(policy.mlp_extractor.policy_net), policy.action_net,
               *linears(policy.mlp_extractor.value_net), policy.value_net]
-    pairs = [(o, t) for a, b in zip(linears(head.net) + linears(critic.module), theirs)
+    pairs = [(o, t) for a, b in zip(linears(head) + linears(critic.module), theirs)
              for o, t in ((a.weight, b.weight), (a.bias, b.bias))]
-    return pairs + [(head.log_std, policy.log_std)]
+    return pairs + ([(head.log_std, policy.log_std)] if hasattr(head, "log_std") else [])
 
 
 def flat(x: np.ndarray) -> torch.Tensor:
@@ -104,12 +116,17 @@ def buffer_batch(model, actor) -> TensorDict:
     the policy's distribution parameters at collection (the analytic KL reads them)."""
     rb = model.rollout_buffer
     n = rb.buffer_size * rb.n_envs
-    batch = TensorDict({"observation": flat(rb.observations), "action": flat(rb.actions),
+    discrete = isinstance(model.action_space, gym.spaces.Discrete)
+    action = flat(rb.actions).reshape(n).long() if discrete else flat(rb.actions)  # SB3 stores floats
+    batch = TensorDict({"observation": flat(rb.observations), "action": action,
                         "action_log_prob": flat(rb.log_probs), "advantage": flat(rb.advantages).reshape(n, 1),
                         "value_target": flat(rb.returns).reshape(n, 1), "state_value": flat(rb.values).reshape(n, 1)},
                        [n])
     with torch.no_grad():
-        batch["loc"], batch["scale"] = actor.module[0].module(batch["observation"])
+        params = actor.module[0]  # obs -> (loc, scale) or logits, under its own out_keys
+        out = params.module(batch["observation"])
+        for key, value in zip(params.out_keys, out if isinstance(out, tuple) else (out,)):
+            batch[key] = value
     return batch
 
 
@@ -144,13 +161,13 @@ def assert_same_weights(actor, critic, model, start: list[torch.Tensor], atol: f
     assert gap <= atol, f"ours and SB3's weights differ by up to {gap:.2e} after moving by up to {moved:.2e}"
 
 
-@pytest.mark.parametrize("algorithm", ["ppo", "a2c", "trpo"])
-def test_our_update_equals_the_peers_on_its_rollout(algorithm):
-    cfg, actor, critic, loss, update, model, _ = setup(algorithm)
+@pytest.mark.parametrize("case", list(SMALL))
+def test_our_update_equals_the_peers_on_its_rollout(case):
+    cfg, actor, critic, loss, update, model, _ = setup(case)
     start = [t.detach().clone() for _, t in layers(actor, critic, model.policy)]
     size = cfg.collector.frames_per_batch // cfg.optim.num_minibatches
     # TRPO: SB3's first permutation orders the policy step's whole batch (a mean: no order), the rest the critic's
-    train_both(model, update, buffer_batch(model, actor), size, skip=1 if algorithm == "trpo" else 0)
+    train_both(model, update, buffer_batch(model, actor), size, skip=1 if cfg.algorithm == "trpo" else 0)
     assert_same_weights(actor, critic, model, start, atol=1e-6)
 
 
