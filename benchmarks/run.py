@@ -165,13 +165,47 @@ _no_peer = [c.name for c in CELLS if c.sb3 and ALGORITHMS[c.algorithm].peer is N
 assert not _no_peer, f"cells with peer settings for an algorithm that declares no peer: {_no_peer}"
 
 
+# SB3's MlpPolicy (on-policy) where a cell's policy_kwargs say nothing
+SB3_POLICY = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": 0.0,
+              "ortho_init": True}
+
+
+def policy_as_sb3(model) -> dict:
+    """Our ``model`` section as SB3's ``policy_kwargs`` (the keys of ``SB3_POLICY``): separate networks of
+    ``hidden_sizes``, the activation's class, the log-std's start, orthogonal init or PyTorch's."""
+    activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}.get(model.activation, model.activation)
+    return {"net_arch": {"pi": list(model.hidden_sizes), "vf": list(model.hidden_sizes)}, "activation_fn": activation,
+            "log_std_init": model.init_log_std, "ortho_init": model.init == "orthogonal"}
+
+
 def settings_mismatch(cell: Cell) -> dict:
     """``{key: (ours as the peer's kwargs, the cell's)}`` where a ``same_settings`` cell's peer kwargs differ
-    from what our config maps to (the algorithm's ``Peer.kwargs``); empty when they agree."""
+    from what our config maps to (the algorithm's ``Peer.kwargs``), and ``policy_kwargs.KEY`` where its policy
+    (``SB3_POLICY`` updated by the cell's ``policy_kwargs``) differs from our ``model`` section, or ``model.*``
+    where SB3's policy has no counterpart (shared layers; a Box action not clipped-Normal); empty when they
+    agree."""
     from pg_torchrl.app.config import load_config
 
-    ours = ALGORITHMS[cell.algorithm].peer.kwargs(load_config(ROOT / "configs" / cell.config))
-    return {k: (ours[k], v) for k, v in (cell.sb3 or {}).items() if k in ours and ours[k] != v}
+    cfg = load_config(ROOT / "configs" / cell.config)
+    sb3 = cell.sb3 or {}
+    ours = ALGORITHMS[cell.algorithm].peer.kwargs(cfg)
+    out = {k: (ours[k], v) for k, v in sb3.items() if k in ours and ours[k] != v}
+    policy, theirs = policy_as_sb3(cfg.model), {**SB3_POLICY, **sb3.get("policy_kwargs", {})}
+    out.update({f"policy_kwargs.{k}": (policy.get(k), v) for k, v in theirs.items() if policy.get(k) != v})
+    if cfg.model.shared:
+        out["model.shared"] = (True, False)
+    if _box_actions(cell.env_id) and cfg.model.continuous_distribution != "normal_clipped":
+        out["model.continuous_distribution"] = (cfg.model.continuous_distribution, "normal_clipped")
+    return out
+
+
+def _box_actions(env_id: str) -> bool:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    box = isinstance(env.action_space, gym.spaces.Box)
+    env.close()
+    return box
 SUITES = {
     "quick": dict(cells=[c.name for c in CELLS if c.env_id == "CartPole-v1"], seeds=[0]),
     "full": dict(cells=[c.name for c in CELLS if "full" in c.frames], seeds=[0, 1, 2]),

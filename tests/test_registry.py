@@ -83,3 +83,20 @@ def test_the_benchmarks_take_the_peers_from_the_declarations():
             assert implementation(cell, "sb3") == ALGORITHMS[cell.algorithm].peer.label
         if cell.same_settings:  # our config does the peer's computation: Peer.kwargs must say the same
             assert settings_mismatch(cell) == {}, cell.name
+
+
+def test_settings_mismatch_reads_the_peers_policy_against_our_model_section():
+    import dataclasses
+
+    from benchmarks.run import CELLS_BY_NAME, settings_mismatch
+
+    cell = CELLS_BY_NAME["ppo/Hopper-v5"]  # RL Zoo's [256, 256] ReLU, log-std −2, no orthogonal init
+    assert settings_mismatch(cell) == {}
+    policy = dict(cell.sb3["policy_kwargs"], net_arch={"pi": [64, 64], "vf": [64, 64]}, ortho_init=True)
+    changed = dataclasses.replace(cell, sb3=dict(cell.sb3, policy_kwargs=policy))
+    assert settings_mismatch(changed) == {"policy_kwargs.net_arch": ({"pi": [256, 256], "vf": [256, 256]},
+                                                                     {"pi": [64, 64], "vf": [64, 64]}),
+                                          "policy_kwargs.ortho_init": (False, True)}
+    no_kwargs = dataclasses.replace(cell, sb3={k: v for k, v in cell.sb3.items() if k != "policy_kwargs"})
+    assert set(settings_mismatch(no_kwargs)) == {f"policy_kwargs.{k}" for k in ("net_arch", "activation_fn",
+                                                                                 "log_std_init", "ortho_init")}
