@@ -1,5 +1,5 @@
 """Our update rules and estimator against Stable-Baselines3's / sb3-contrib's own on the same data: SB3 collects
-one rollout (Walker2d-v5 and CartPole-v1 under a 15-step time limit, so that it holds terminations and
+one rollout (Walker2d-v5, Hopper-v5 and CartPole-v1 under a 15-step time limit, so that it holds terminations and
 truncations), both start from the same weights, our config maps to the peer's kwargs through the registry
 (``Peer.kwargs``), and our minibatches are SB3's (its ``np.random.permutation`` of each epoch, recorded). After
 PPO's epochs of minibatch steps (on CartPole with the learning rate and ε annealed), A2C's RMSprop step and
@@ -20,7 +20,9 @@ import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from benchmarks.run import policy_as_sb3
 from pg_torchrl.app.algorithms import ALGORITHMS, make_estimator
+from pg_torchrl.app.algorithms._base import load
 from pg_torchrl.app.build import build_parts
 from pg_torchrl.app.config import load_config
 from pg_torchrl.updates import linear_schedule
@@ -28,6 +30,8 @@ from pg_torchrl.updates import linear_schedule
 SMALL = {  # small batches of the shipped configs (everything else as shipped)
     "ppo": ("ppo_walker2d.yaml", ["collector.frames_per_batch=64", "optim.num_minibatches=4"]),
     "a2c": ("a2c_walker2d.yaml", []),
+    "ppo_hopper": ("ppo_hopper.yaml", ["collector.frames_per_batch=64", "optim.num_minibatches=4"]),  # RL Zoo's
+    # [256, 256] ReLU policy, log-std −2, PyTorch's init
     "trpo": ("trpo_walker2d.yaml", ["collector.frames_per_batch=256", "optim.num_minibatches=4", "optim.epochs=3"]),
     # discrete actions; PPO's learning rate and ε annealed (the first batch's factor, 1 − 256/4096, on both sides)
     "ppo_cartpole": ("ppo_cartpole.yaml", []),
@@ -69,12 +73,11 @@ def setup(case: str, mapping=None):
             kwargs[key] = lambda progress, start=value["linear"]: progress * start
     venv = VecNormalize(DummyVecEnv([lambda: gym.make(cfg.env.id, max_episode_steps=15)] * n_envs),
                         gamma=cfg.estimator.gamma)
-    m = cfg.model
-    assert m.activation == "tanh" and not m.shared  # SB3's default MlpPolicy: Tanh, separate networks
+    assert not cfg.model.shared  # SB3's MlpPolicy: separate networks
     if isinstance(venv.action_space, gym.spaces.Box):
-        assert m.continuous_distribution == "normal_clipped"  # SB3's default Box policy
-    policy = dict(net_arch=dict(pi=list(m.hidden_sizes), vf=list(m.hidden_sizes)))
-    model = load_peer(entry.peer.cls)("MlpPolicy", venv, seed=0, device="cpu", policy_kwargs=policy, **kwargs)
+        assert cfg.model.continuous_distribution == "normal_clipped"  # SB3's default Box policy
+    model = load(entry.peer.cls)("MlpPolicy", venv, seed=0, device="cpu", policy_kwargs=policy_as_sb3(cfg.model),
+                                 **kwargs)
     parts = build_parts(cfg)
     loss = entry.loss(parts.actor, parts.critic, cfg).make_value_estimator(make_estimator(cfg.estimator,
                                                                                           parts.critic))
@@ -88,11 +91,6 @@ def setup(case: str, mapping=None):
                            n_rollout_steps=kwargs["n_steps"])
     model._update_current_progress_remaining(model.num_timesteps, cfg.collector.total_frames)  # as learn() does
     return cfg, parts.actor, parts.critic, loss, update, model, recorder.steps
-
-
-def load_peer(path: str):
-    module, _, name = path.partition(":")
-    return getattr(__import__(module, fromlist=[name]), name)
 
 
 def layers(actor, critic, policy) -> list[tuple[torch.Tensor, torch.Tensor]]:
