@@ -15,6 +15,7 @@ from pg_torchrl.envs import make_env
 from pg_torchrl.models import make_actor, make_actor_critic
 from pg_torchrl.objectives import PPOClipLoss, ReinforceLoss, TRPOLoss
 from pg_torchrl.updates import PPOUpdate, ScoreFunctionUpdate, TRPOUpdate, gradient_step, linear_schedule
+from pg_torchrl.updates.common import clip_grad_norm_
 from pg_torchrl.value import RewardToGoEstimator
 
 
@@ -90,6 +91,31 @@ def test_ppo_and_trpo_log_the_whole_batchs_explained_variance_before_their_steps
     batch = data.clone()
     logs = TRPOUpdate(trpo_loss, torch.optim.Adam(critic.parameters()), epochs=1, num_minibatches=2)(batch)
     assert logs["train/explained_variance"] == float(explained_variance(batch["state_value"], batch["value_target"]))
+
+
+@pytest.mark.parametrize("dtypes", ["one", "mixed"])
+def test_clip_grad_norm_clips_as_torch_to_the_bit(dtypes):
+    """The direct ops give torch's norm and clipped gradients exactly (one device and dtype), and a mix of
+    dtypes falls back to torch's own function; a parameter without a gradient is skipped."""
+    torch.manual_seed(0)
+    nets = [torch.nn.Linear(11, 64), torch.nn.Linear(64, 64), torch.nn.Linear(64, 3), torch.nn.Linear(3, 1)]
+    if dtypes == "mixed":
+        nets[-1].double()
+    params = [p for net in nets for p in net.parameters()]
+    for max_norm in (1e-4, 1e6):  # clipped, and left as they are
+        grads = [torch.randn_like(p) * 1e-4 for p in params]  # ‖g‖ ≈ 7e-3: the 1e-6 in the scale shows
+        for p, g in zip(params, grads):
+            p.grad = g.clone()
+        params[1].grad = None
+        ours = clip_grad_norm_(params, max_norm)
+        got = [p.grad for p in params]
+        for p, g in zip(params, grads):
+            p.grad = g.clone()
+        params[1].grad = None
+        theirs = torch.nn.utils.clip_grad_norm_(params, max_norm)
+        assert torch.equal(ours, theirs)
+        assert all((a is None and p.grad is None) or torch.equal(a, p.grad) for a, p in zip(got, params))
+        assert (ours > max_norm) == (max_norm == 1e-4)
 
 
 def test_score_function_update_trains_on_the_finished_transitions_without_the_mask():

@@ -36,7 +36,7 @@ def gradient_step(
     optimizer.zero_grad(set_to_none=True)
     total.backward()
     if max_grad_norm is not None:
-        norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)  # the norm before clipping
+        norm = clip_grad_norm_(params, max_grad_norm)  # the norm before clipping
     else:
         norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
     if not torch.isfinite(norm):
@@ -45,6 +45,24 @@ def gradient_step(
         )
     optimizer.step()
     return float(norm)
+
+
+def clip_grad_norm_(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_(params, max_norm)``: ``‖g‖ = ‖(‖g_i‖₂)_i‖₂`` over the gradients, each
+    scaled in place by ``min(max_norm / (‖g‖ + 10⁻⁶), 1)``; returns ``‖g‖``. Where every gradient is a CPU or
+    CUDA tensor of one dtype on one device (a run's networks), torch's own ops are called directly, in its
+    order — the same floats — without its grouping by device and dtype (twice a call, half its time on the
+    small networks of A2C's 5-step batches); otherwise torch's function."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.tensor(0.0)
+    first = grads[0]
+    if first.device.type not in ("cpu", "cuda") or any(
+            g.device != first.device or g.dtype != first.dtype or g.is_sparse for g in grads):
+        return torch.nn.utils.clip_grad_norm_(params, max_norm)
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
+    return total
 
 
 class Update:
