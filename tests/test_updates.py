@@ -126,13 +126,18 @@ def test_score_function_update_trains_on_the_finished_transitions_without_the_ma
     original = type(loss).forward
     update = ScoreFunctionUpdate(loss, torch.optim.Adam(actor.parameters()), episodes=FinishedEpisodes())
     type(loss).forward = lambda self, td: (seen.append(td), original(self, td))[1]
+    data = batches(2, actor, frames=256)
+    check = FinishedEpisodes()  # the same carries, on copies: what the loss should see
+    finished = [f[f["mask"]] for f in (check(b.clone()) for b in data)]
     try:
-        logs = [update(b) for b in batches(2, actor, frames=256)]
+        logs = [update(b) for b in data]
     finally:
         type(loss).forward = original
-    assert all("mask" not in td.keys() for td in seen)
-    assert [td.shape[0] for td in seen] == [lg["train/transitions"] for lg in logs]
-    assert all((td["next", "done"].any() for td in seen))
+    assert all(set(td.keys()) == set(loss.in_keys) for td in seen)  # what the loss reads; no mask
+    assert [td.shape[0] for td in seen] == [lg["train/transitions"] for lg in logs] == [f.shape[0] for f in finished]
+    for td, f in zip(seen, finished):
+        assert f["next", "done"].any()
+        assert torch.equal(td["observation"], f["observation"]) and torch.equal(td["action"], f["action"])
 
 
 def test_trpo_update_refuses_a_shared_trunk_and_steps_with_the_entropy_bonus():

@@ -116,7 +116,7 @@ class PPOUpdate(Update):
         keys = self.loss.in_keys
         for _ in range(self.epochs if self.recompute_advantage else 1):
             self.estimate(batch, force=self.recompute_advantage)
-            yield self.minibatches(batch.reshape(-1).select(*keys))
+            yield self.minibatches(batch.select(*keys).reshape(-1))
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         self._schedule(index)
@@ -193,7 +193,7 @@ class KLPenaltyUpdate(PPOUpdate):
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         logs = super().step(batch, index)
         with torch.no_grad():
-            kl = float(self.loss.terms(batch.reshape(-1).select(*self.loss.in_keys), diagnostics=False)["kl"])
+            kl = float(self.loss.terms(batch.select(*self.loss.in_keys).reshape(-1), diagnostics=False)["kl"])
         if self.beta_target is not None:
             if kl > 1.5 * self.beta_target:
                 self.loss.set_beta(2.0 * self.loss.beta)

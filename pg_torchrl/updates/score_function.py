@@ -67,11 +67,11 @@ class ScoreFunctionUpdate(Update):
         if self.episodes is not None:
             batch = self.episodes(batch)  # [B, carried + T]
         self.estimate(batch)
+        data = batch.select(*self.loss.in_keys)  # only what the loss reads: cheaper to flatten and slice
         if self.episodes is not None:  # the finished transitions; the mask has done its work
-            mask_key = self.episodes.mask_key
-            flat = batch[batch.get(mask_key)].exclude(mask_key)
+            flat = data[batch.get(self.episodes.mask_key)]
         else:
-            flat = batch.reshape(-1)
+            flat = data.reshape(-1)
         n = flat.batch_size.numel()  # (TensorDict.numel() is 1 for an empty batch)
         logs: dict[str, float] = {"train/transitions": float(n)}
         if n == 0:

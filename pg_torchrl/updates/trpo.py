@@ -97,7 +97,7 @@ class TRPOUpdate(Update):
 
     def step(self, batch: TensorDictBase, index: int) -> dict[str, float]:
         self.estimate(batch)
-        flat = batch.reshape(-1)
+        flat = batch.select(*self.loss.in_keys).reshape(-1)  # only what the loss reads: cheaper to flatten
         fisher = flat[:: self.fisher_subsample]
         try:
             res = trust_region_step(
