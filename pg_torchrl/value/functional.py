@@ -201,15 +201,21 @@ def n_step_return(
     T = r.shape[-1]
     n = min(n, T)
     gamma_t = torch.as_tensor(gamma, dtype=r.dtype, device=r.device)
+    if windows == "rollout":
+        # every window ends at the first cut ≥ t — its episode's end, its segment's or the batch's, at most n
+        # steps on — and bootstraps there unless the episode terminated: one recurrence,
+        # Rₜ = xₜ + γ(1 − cutₜ) Rₜ₊₁ with xₜ = rₜ + γ·cutₜ(1 − terminatedₜ) V(s'ₜ)
+        idx = torch.arange(T, device=r.device)
+        cut = d | ((idx + 1) % n == 0) | (idx == T - 1)
+        x = r + gamma_t * v.masked_fill(~cut | term, 0.0)
+        return _to_last(_window_sum(x, gamma_t * (~cut).to(r.dtype), n), time_dim).to(_out_dtype(reward))
+    # fixed windows: n steps, cut short where the episode ends (a window never crosses it) or the batch does
     idx = torch.arange(T, device=r.device).expand(r.shape)
+    rewards = _window_sum(r, gamma_t * (~d).to(r.dtype), n)
 
-    # a window never crosses a cut: the end of an episode, or (rollout) the end of a segment
-    cut = d | ((idx + 1) % n == 0) if windows == "rollout" else d
-    rewards = _window_sum(r, gamma_t * (~cut).to(r.dtype), n)
-
-    # e = min(t + n − 1, first cut ≥ t, T − 1): the last step of each window.
+    # e = min(t + n − 1, the episode's end ≥ t, T − 1): the last step of each window.
     last = torch.full_like(idx, T - 1)
-    next_cut = torch.where(cut, idx, last).flip(-1).cummin(dim=-1).values.flip(-1)
+    next_cut = torch.where(d, idx, last).flip(-1).cummin(dim=-1).values.flip(-1)
     end = torch.minimum(next_cut, (idx + n - 1).clamp(max=T - 1))
     m = (end - idx + 1).to(r.dtype)
     bootstrap = torch.where(term, torch.zeros_like(v), v).gather(-1, end)
