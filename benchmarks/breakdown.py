@@ -71,6 +71,7 @@ def part_overhead(rounds: int) -> None:
     from torchrl.collectors import Collector
     from torchrl.objectives.value import GAE
 
+    from pg_torchrl.app.collectors import local_collector
     from pg_torchrl.envs import make_env
     from pg_torchrl.models import make_actor_critic
     from pg_torchrl.objectives import PPOClipLoss
@@ -79,9 +80,8 @@ def part_overhead(rounds: int) -> None:
     torch.manual_seed(0)
     env = make_env("CartPole-v1", 8, seed=0)
     actor, critic = make_actor_critic(env)
-    # as the trainer builds it (no trajectory ids), and TorchRL's default beside it
-    collector = Collector(env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False,
-                          track_traj_ids=False)
+    # as the trainer builds it (no trajectory ids, the devices named), and TorchRL's default beside it
+    collector = local_collector(env, actor, frames_per_batch=256, total_frames=-1)
     batches = iter(collector)
     stock_env = make_env("CartPole-v1", 8, seed=0)
     stock = Collector(stock_env, actor, frames_per_batch=256, total_frames=-1, auto_register_policy_transforms=False)

@@ -29,10 +29,9 @@ __all__ = ["part_collector", "part_finite_check", "part_minibatch", "part_direct
 
 
 def _collector(env, actor, frames):
-    from torchrl.collectors import Collector
+    from pg_torchrl.app.collectors import local_collector
 
-    c = Collector(env, actor, frames_per_batch=frames, total_frames=-1, auto_register_policy_transforms=False,
-                  track_traj_ids=False)
+    c = local_collector(env, actor, frames_per_batch=frames, total_frames=-1)  # as a run builds it
     return c, iter(c)
 
 

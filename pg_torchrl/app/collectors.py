@@ -15,7 +15,7 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 
-__all__ = ["make_collector"]
+__all__ = ["make_collector", "local_collector"]
 
 _RAY_INIT = {"ignore_reinit_error": False, "include_dashboard": False, "log_to_driver": False}
 
@@ -43,9 +43,8 @@ def make_collector(cfg, env: EnvBase, actor, *, total_frames: int, frames: int,
     # the envs step on the CPU; the policy, and the batches the updates read, are on cfg.device
     devices = {"env_device": "cpu", "policy_device": cfg.device, "storing_device": cfg.device}
     if c.num_workers == 1 and c.backend == "local":
-        # no ("collector", "traj_ids"): nothing reads it, and it costs ~15% of a step
-        return Collector(env, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                         auto_register_policy_transforms=False, track_traj_ids=False, **devices)
+        return local_collector(env, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                               device=cfg.device)
     seed = cfg.seed if not frames else int(np.random.SeedSequence([cfg.seed, frames]).generate_state(1)[0])
     if c.backend == "ray":
         from torchrl.collectors.distributed import RayCollector
@@ -83,6 +82,16 @@ def make_collector(cfg, env: EnvBase, actor, *, total_frames: int, frames: int,
             raise
     collector.set_seed(seed)
     return collector
+
+
+def local_collector(env: EnvBase, policy, *, frames_per_batch: int, total_frames: int, device="cpu") -> Collector:
+    """A ``Collector`` in this process, as a run builds it: without ``("collector", "traj_ids")`` (nothing reads
+    them; they cost ~15% of a step) and with all three devices named — the envs on the CPU, the policy and the
+    stored batches on ``device``. (Given no devices, TorchRL leaves ``storing_device`` None and then copies the
+    step's tensordict to the env's device at every step: 5–10% of a Hopper step, docs/benchmarks.md.)"""
+    return Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
+                     auto_register_policy_transforms=False, track_traj_ids=False, env_device="cpu",
+                     policy_device=device, storing_device=device)
 
 
 @contextlib.contextmanager
