@@ -192,13 +192,13 @@ def test_pipeline_trains_on_uncut_episodes_of_a_crafted_env(monkeypatch):
     loss = ReinforceLoss(act).make_value_estimator(RewardToGoEstimator(gamma=1.0))
     updater = ALGORITHMS["reinforce"].update(loss, cfg, remaining_budget(cfg))
     trained = []
-    original = ReinforceLoss.forward
+    original = ReinforceLoss.terms
 
-    def record(self, td):
+    def record(self, td, **kwargs):
         trained.append(td.select("observation", "advantage").clone())
-        return original(self, td)
+        return original(self, td, **kwargs)
 
-    monkeypatch.setattr(ReinforceLoss, "forward", record)
+    monkeypatch.setattr(ReinforceLoss, "terms", record)
     collector = Collector(env, act, frames_per_batch=4, total_frames=28, auto_register_policy_transforms=False)
     for i, batch in enumerate(collector):
         updater(batch)

@@ -88,17 +88,17 @@ def test_continuous_actions_run(tmp_path):
 def test_non_finite_loss_stops_naming_term_and_iteration(tmp_path, monkeypatch):
     trainer = Trainer(tiny(tmp_path))
     loss = trainer.update.loss
-    original = type(loss).forward
+    original = type(loss).terms  # what the update rules call
     calls = {"n": 0}
 
-    def poisoned(self, td):
-        out = original(self, td)
+    def poisoned(self, td, **kwargs):
+        out = original(self, td, **kwargs)
         calls["n"] += 1
         if calls["n"] >= 2:
             out.set("loss_objective", out["loss_objective"] * float("nan"))
         return out
 
-    monkeypatch.setattr(type(loss), "forward", poisoned)
+    monkeypatch.setattr(type(loss), "terms", poisoned)
     ckpt = tmp_path / "run" / "checkpoint.pt"
     with pytest.raises(NonFiniteLossError, match=r"loss_objective is nan at iteration 2"):
         trainer.train()

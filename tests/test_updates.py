@@ -123,16 +123,16 @@ def test_score_function_update_trains_on_the_finished_transitions_without_the_ma
     actor = make_actor(make_env("CartPole-v1", 4, seed=0))
     loss = ReinforceLoss(actor, normalize_advantage=True).make_value_estimator(RewardToGoEstimator(gamma=0.99))
     seen = []
-    original = type(loss).forward
+    original = type(loss).terms
     update = ScoreFunctionUpdate(loss, torch.optim.Adam(actor.parameters()), episodes=FinishedEpisodes())
-    type(loss).forward = lambda self, td: (seen.append(td), original(self, td))[1]
+    type(loss).terms = lambda self, td, **kwargs: (seen.append(td), original(self, td, **kwargs))[1]
     data = batches(2, actor, frames=256)
     check = FinishedEpisodes()  # the same carries, on copies: what the loss should see
     finished = [f[f["mask"]] for f in (check(b.clone()) for b in data)]
     try:
         logs = [update(b) for b in data]
     finally:
-        type(loss).forward = original
+        type(loss).terms = original
     assert all(set(td.keys()) == set(loss.in_keys) for td in seen)  # what the loss reads; no mask
     assert [td.shape[0] for td in seen] == [lg["train/transitions"] for lg in logs] == [f.shape[0] for f in finished]
     for td, f in zip(seen, finished):
@@ -304,3 +304,18 @@ def test_one_parameter_group_at_equal_rates_steps_as_two_and_loads_a_two_group_c
     torch.manual_seed(2)
     merged(data[2].clone())
     assert all(torch.equal(a, p) for a, p in zip(finals[0], [*actor.parameters(), *critic.parameters()]))
+
+
+def test_score_function_update_steps_a_torchrl_loss_through_its_forward():
+    """A LossModule that is not ours (TorchRL's A2CLoss, no ``terms``) is stepped through its forward."""
+    from torchrl.objectives import A2CLoss as TorchRLA2CLoss
+
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(make_env("CartPole-v1", 4, seed=0))
+    loss = TorchRLA2CLoss(actor, critic)
+    loss.make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic, vectorized=True))
+    update = ScoreFunctionUpdate(loss, torch.optim.Adam(loss.parameters(), lr=1e-2))
+    before = [p.detach().clone() for p in loss.parameters()]
+    logs = update(batches(1, actor)[0])
+    assert {"train/loss_objective", "train/loss_critic"} <= set(logs)
+    assert all(not torch.equal(b, p) for b, p in zip(before, loss.parameters()))

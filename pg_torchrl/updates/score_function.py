@@ -1,6 +1,7 @@
 """REINFORCE and A2C: estimate once, then gradient steps on the score-function loss."""
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import torch
@@ -9,6 +10,7 @@ from torchrl.objectives import LossModule
 
 from pg_torchrl._checks import check_int, check_number
 from pg_torchrl.data import FinishedEpisodes, Minibatches
+from pg_torchrl.objectives.common import PolicyGradientLoss
 from pg_torchrl.updates.common import Update, gradient_step
 
 __all__ = ["ScoreFunctionUpdate"]
@@ -76,8 +78,12 @@ class ScoreFunctionUpdate(Update):
         logs: dict[str, float] = {"train/transitions": float(n)}
         if n == 0:
             return logs  # no episode has finished yet: nothing unbiased to train on
+        # our losses: their forward's terms, without TorchRL's wrappers of it (exploration and recurrent modes,
+        # which the terms do not read); any other LossModule: its forward
+        loss = functools.partial(self.loss.terms, diagnostics=self.loss.diagnostics) \
+            if isinstance(self.loss, PolicyGradientLoss) else self.loss
         for mb in self.minibatches(flat):
-            out = self.loss(mb)
+            out = loss(mb)
             logs["train/grad_norm"] = gradient_step(out, self.optimizer, self.params, self.max_grad_norm, index + 1)
         logs.update({f"train/{k}": float(v.detach()) for k, v in out.items()})
         return logs
