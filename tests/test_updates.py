@@ -116,6 +116,10 @@ def test_clip_grad_norm_clips_as_torch_to_the_bit(dtypes):
         assert torch.equal(ours, theirs)
         assert all((a is None and p.grad is None) or torch.equal(a, p.grad) for a, p in zip(got, params))
         assert (ours > max_norm) == (max_norm == 1e-4)
+    for p, g in zip(params, grads):
+        p.grad = g.clone()
+    assert torch.equal(clip_grad_norm_(params, None), torch.nn.utils.get_total_norm([p.grad for p in params]))
+    assert all(torch.equal(p.grad, g) for p, g in zip(params, grads))  # None: the norm alone, nothing scaled
 
 
 def test_score_function_update_trains_on_the_finished_transitions_without_the_mask():

@@ -35,10 +35,7 @@ def gradient_step(
         raise NonFiniteLossError(f"{name} is {value.item()}{where}; stopped before the optimizer step")
     _zero_grad(optimizer)
     total.backward()
-    if max_grad_norm is not None:
-        norm = clip_grad_norm_(params, max_grad_norm)  # the norm before clipping
-    else:
-        norm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in params if p.grad is not None]))
+    norm = clip_grad_norm_(params, max_grad_norm)  # the norm before clipping (None: the norm alone)
     if not torch.isfinite(norm):
         raise NonFiniteLossError(
             f"the gradient norm of {' + '.join(terms)} is {norm.item()}{where}; stopped before the optimizer step"
@@ -58,21 +55,26 @@ def _zero_grad(optimizer: torch.optim.Optimizer) -> None:
             p.grad = None
 
 
-def clip_grad_norm_(params: list[torch.nn.Parameter], max_norm: float) -> torch.Tensor:
+def clip_grad_norm_(params: list[torch.nn.Parameter], max_norm: float | None) -> torch.Tensor:
     """``torch.nn.utils.clip_grad_norm_(params, max_norm)``: ``‖g‖ = ‖(‖g_i‖₂)_i‖₂`` over the gradients, each
-    scaled in place by ``min(max_norm / (‖g‖ + 10⁻⁶), 1)``; returns ``‖g‖``. Where every gradient is a CPU or
-    CUDA tensor of one dtype on one device (a run's networks), torch's own ops are called directly, in its
-    order — the same floats — without its grouping by device and dtype (twice a call, half its time on the
-    small networks of A2C's 5-step batches); otherwise torch's function."""
+    scaled in place by ``min(max_norm / (‖g‖ + 10⁻⁶), 1)``; returns ``‖g‖`` (``max_norm`` None: ``‖g‖`` alone,
+    nothing scaled). Where every gradient is a CPU or CUDA tensor of one dtype on one device (a run's networks),
+    torch's own ops are called directly, in its order — the same floats — without its grouping by device and
+    dtype (twice a call, half its time on the small networks of A2C's 5-step batches); otherwise torch's
+    functions."""
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.tensor(0.0)
     first = grads[0]
     if first.device.type not in ("cpu", "cuda") or any(
             g.device != first.device or g.dtype != first.dtype or g.is_sparse for g in grads):
-        return torch.nn.utils.clip_grad_norm_(params, max_norm)
+        total = torch.nn.utils.get_total_norm(grads)
+        if max_norm is not None:
+            torch.nn.utils.clip_grads_with_norm_(params, max_norm, total)
+        return total
     total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
-    torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
+    if max_norm is not None:
+        torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total + 1e-6), max=1.0))
     return total
 
 
