@@ -195,3 +195,36 @@ def test_trainer_stops_on_non_finite_env_data_and_the_config_turns_it_off(tmp_pa
     off = Trainer(load_config(CONFIGS / "a2c_cartpole.yaml", [*common, "logger.name=off", "env.check_finite=false"]))
     assert off.env.check_finite is False and off.eval_env.check_finite is False
     off.close()
+
+
+def test_the_runs_collector_steps_the_policys_tensordict_without_a_copy(monkeypatch):
+    """local_collector (the trainer's) names its devices, so the env steps the very tensordict the policy wrote;
+    TorchRL's Collector given no devices copies it to the env's device at every step."""
+    from pg_torchrl.app.collectors import local_collector
+    from pg_torchrl.models import make_actor
+
+    env = make_env("CartPole-v1", 2, seed=0)
+    actor = make_actor(env)
+    seen = {"policy": [], "env": []}
+    step, forward = type(env).step_and_maybe_reset, type(actor).forward
+
+    def stepped(self, td):
+        seen["env"].append(td)
+        return step(self, td)
+
+    def written(self, td):
+        seen["policy"].append(forward(self, td))
+        return seen["policy"][-1]
+
+    monkeypatch.setattr(type(env), "step_and_maybe_reset", stepped)
+    monkeypatch.setattr(type(actor), "forward", written)
+    same = {}
+    for name, collector in (
+            ("ours", local_collector(env, actor, frames_per_batch=16, total_frames=16)),
+            ("stock", Collector(env, actor, frames_per_batch=16, total_frames=16, auto_register_policy_transforms=False))):
+        seen["policy"].clear(), seen["env"].clear()
+        list(collector)
+        collector.shutdown(close_env=False)
+        assert len(seen["policy"]) == len(seen["env"]) == 8
+        same[name] = [a is b for a, b in zip(seen["policy"], seen["env"])]
+    assert all(same["ours"]) and not any(same["stock"])
