@@ -46,7 +46,7 @@ def gradient_step(
 
 def _zero_grad(optimizer: torch.optim.Optimizer) -> None:
     """``optimizer.zero_grad(set_to_none=True)``: a stock optimizer's gradients set to None directly (its
-    method wraps the same loop in a profiler record and a dynamo guard: 20 µs a step against 4)."""
+    method wraps the same loop in a profiler record and a dynamo guard: 15 µs a step against 2)."""
     if type(optimizer).zero_grad is not torch.optim.Optimizer.zero_grad:
         optimizer.zero_grad(set_to_none=True)
         return
