@@ -27,8 +27,8 @@ def test_losses_estimators_and_updates_import_nothing_heavier():
     assert out.strip() == "[]", out
 
 
-def batches(n, actor, frames=128, seed=0):
-    env = make_env("CartPole-v1", 4, seed=seed)
+def batches(n, actor, frames=128, seed=0, env=None):
+    env = make_env("CartPole-v1", 4, seed=seed) if env is None else env
     collector = Collector(env, actor, frames_per_batch=frames, total_frames=n * frames,
                           auto_register_policy_transforms=False)
     out = [b.clone() for b in collector]
@@ -91,6 +91,28 @@ def test_ppo_and_trpo_log_the_whole_batchs_explained_variance_before_their_steps
     batch = data.clone()
     logs = TRPOUpdate(trpo_loss, torch.optim.Adam(critic.parameters()), epochs=1, num_minibatches=2)(batch)
     assert logs["train/explained_variance"] == float(explained_variance(batch["state_value"], batch["value_target"]))
+
+
+def test_trpo_logs_the_policys_entropy_after_its_step_where_it_has_a_closed_form():
+    torch.manual_seed(0)
+    env = make_env("CartPole-v1", 4, seed=0)
+    actor, critic = make_actor_critic(env)
+    (batch,) = batches(1, actor)
+
+    def update(actor, critic):
+        loss = TRPOLoss(actor, critic).make_value_estimator(GAE(gamma=0.99, lmbda=0.95, value_network=critic,
+                                                                vectorized=True))
+        return TRPOUpdate(loss, torch.optim.Adam(critic.parameters()), epochs=1, num_minibatches=2)
+
+    before = actor.get_dist(batch.select("observation")).entropy().mean()
+    logs = update(actor, critic)(batch.clone())
+    assert logs["trpo/accepted"] == 1.0
+    with torch.no_grad():
+        after = actor.get_dist(batch.select("observation")).entropy().mean()
+    assert logs["train/entropy"] == pytest.approx(float(after), rel=1e-6) and after != before
+    tanh_actor, tanh_critic = make_actor_critic(make_env("Pendulum-v1", 2, seed=0))  # TanhNormal: no closed form
+    (pendulum,) = batches(1, tanh_actor, env=make_env("Pendulum-v1", 2, seed=0))
+    assert "train/entropy" not in update(tanh_actor, tanh_critic)(pendulum)
 
 
 @pytest.mark.parametrize("dtypes", ["one", "mixed"])

@@ -81,6 +81,13 @@ class TRPOLoss(PolicyGradientLoss):
         """``D̄_KL(π_old ‖ πθ)`` (eq. 3, analytic; eq. 4 where no closed form exists), differentiable in θ."""
         return terms.kl(self, tensordict, terms.policy_dist(self, tensordict)).mean()
 
+    def entropy(self, tensordict: TensorDictBase) -> Tensor | None:
+        """``(1/N) Σₜ H[πθ(·|sₜ)]`` on the batch, detached, where the policy has it in closed form (None
+        otherwise: a sampled estimate is not worth a draw per update)."""
+        with torch.no_grad():
+            dist = terms.policy_dist(self, tensordict)
+            return terms.entropy_of(dist, tensordict.batch_size).mean() if terms.has_analytic_entropy(dist) else None
+
     def terms(self, tensordict: TensorDictBase, *, diagnostics: bool = True) -> TensorDictBase:
         td, advantage = terms.batch_and_advantage(self, tensordict)
         dist = terms.policy_dist(self, td)

@@ -39,7 +39,8 @@ class TRPOUpdate(Update):
         estimator: overrides the loss's value estimator.
 
     Returns (logged): ``trpo/accepted``, ``trpo/backtracks``, ``trpo/kl``, ``trpo/improvement``,
-    ``trpo/improvement_ratio``, ``trpo/cg_residual``, ``train/critic_grad_norm``, ``train/loss_critic`` and,
+    ``trpo/improvement_ratio``, ``trpo/cg_residual``, ``train/critic_grad_norm``, ``train/loss_critic``,
+    ``train/entropy`` (the policy's after the step, where in closed form: :meth:`TRPOLoss.entropy`) and,
     where the batch holds the estimator's values, ``train/explained_variance`` (the whole batch's, before the
     critic fit: :meth:`~pg_torchrl.updates.common.Update.explained_variance`).
 
@@ -112,6 +113,9 @@ class TRPOUpdate(Update):
         logs = {"trpo/accepted": float(res.accepted), "trpo/backtracks": float(res.backtracks),
                 "trpo/kl": res.kl, "trpo/improvement": res.improvement,
                 "trpo/improvement_ratio": res.improvement_ratio, "trpo/cg_residual": res.cg_residual}
+        entropy = self.loss.entropy(flat)  # the policy's after the step
+        if entropy is not None:
+            logs["train/entropy"] = float(entropy)
         critic_data = flat.select(*self.loss.critic_network.in_keys, self.loss.tensor_keys.value_target)
         for mb in self.minibatches(critic_data):
             critic_loss = TensorDict({"loss_critic": self.loss.critic_loss(mb)}, [])
