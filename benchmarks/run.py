@@ -289,11 +289,13 @@ def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = ()
                   resumed_at)
 
 
-def run_sb3(cell: Cell, frames: int, seed: int, run_dir: str | None = None) -> Result:
+def run_sb3(cell: Cell, frames: int, seed: int, run_dir: str | None = None, log_dir: str | None = None) -> Result:
     """The peer at RL Zoo's settings. ``run_dir``: saved every ~``SAVE_EVERY`` steps (after an update: the
     model, its VecNormalize, the clock and the curve) and continued from there when it holds a save. SB3 saves
     no env state, so a continued run restarts its envs' episodes (and is not identical to an uninterrupted
-    one); its schedules continue from its step count."""
+    one); its schedules continue from its step count. ``log_dir``: SB3's CSV logger there (``progress.csv``:
+    what the algorithm records per update, and ``diag/sigma``, the policy's geometric-mean σ =
+    exp(mean log σ) as it starts each rollout, where its log-std is a parameter; ``benchmarks.diagnose``)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
@@ -324,6 +326,10 @@ def run_sb3(cell: Cell, frames: int, seed: int, run_dir: str | None = None) -> R
         model.set_random_seed(seed + model.num_timesteps)
         print(f"resuming {cell.name} {Algo.__name__} seed {seed} at {model.num_timesteps} steps from {saved}",
               file=sys.stderr, flush=True)
+    if log_dir is not None:  # draws nothing: the run is the same
+        from stable_baselines3.common.logger import configure
+
+        model.set_logger(configure(log_dir, ["csv"]))
 
     class Clock(BaseCallback):
         """Evaluations every ``eval_every`` steps and saves with their time kept out; collection time per
@@ -347,6 +353,9 @@ def run_sb3(cell: Cell, frames: int, seed: int, run_dir: str | None = None) -> R
             if saved is not None and self.model.num_timesteps >= self.next_save:
                 self.save()
             self.rollout_start, self.excluded_at_rollout_start = time.perf_counter(), self.excluded
+            if log_dir is not None and not model.use_sde and isinstance(getattr(model.policy, "log_std", None),
+                                                                          torch.nn.Parameter):
+                self.logger.record("diag/sigma", float(model.policy.log_std.detach().mean().exp()))
 
         def _on_rollout_end(self):
             excluded = self.excluded - self.excluded_at_rollout_start
@@ -444,6 +453,8 @@ def _job(spec: str) -> None:
     global SAVE_EVERY
     SAVE_EVERY = job.get("save_every") or SAVE_EVERY
     kwargs = {"run_dir": job["run_dir"]} if job.get("run_dir") and job["runner"] != "torchrl_native" else {}
+    if job.get("log_dir") and job["runner"] == "sb3":
+        kwargs["log_dir"] = job["log_dir"]
     result = RUNNERS[job["runner"]](cell, job["frames"], job["seed"], **kwargs)
     print("RESULT " + json.dumps(asdict(result)), flush=True)
 

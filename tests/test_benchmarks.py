@@ -331,6 +331,50 @@ def test_diagnose_summary_reads_the_runs_logs(tmp_path):
     assert row[5] == "– / – / –"  # nothing logged
 
 
+def test_diagnose_summary_reads_trpo_and_the_peers_logs_a_continued_part_replacing_the_earlier_rows(tmp_path):
+    """TRPO's columns: our KL per action dim (the logged KL over d) against sb3-contrib's own per-dim figure;
+    the peer's σ̄ from its log-std, its curve from the harness's result; a continued SB3 log replaces the
+    killed part's rows from its first step on."""
+    import json
+
+    from benchmarks.diagnose import summary
+
+    ours, peer = tmp_path / "config_s0", tmp_path / "sb3_s0"
+    scalars = ours / "logs" / "scalars"
+    (scalars / "trpo").mkdir(parents=True)
+    (scalars / "trpo" / "kl.csv").write_text("100,0.03\n200,0.06\n300,0.0\n")
+    (scalars / "trpo" / "accepted.csv").write_text("100,1\n200,1\n300,0\n")
+    (peer / "logs").mkdir(parents=True)
+    head = "time/total_timesteps,train/kl_divergence_loss,train/is_line_search_success,diag/sigma\n"
+    (peer / "logs" / "progress_0.csv").write_text(head + "100,0.01,1.0,1.0\n200,0.5,0.0,9.0\n")  # killed after 200
+    (peer / "logs" / "progress.csv").write_text(head + "200,0.02,1.0,0.5\n300,,,0.25\n")  # continued from 100
+    (peer / "result.json").write_text(json.dumps({"curve": [[150, 12.0]], "frames": 300, "final_mean": 3400.25}))
+    rows = summary({"config, 0": ours, "sb3, 0": peer}, frames=300, action_dim=3, algorithm="trpo").splitlines()
+    assert "KL per action dim by thirds" in rows[0] and "accepted by thirds" in rows[0]
+    mine, theirs = (r.split(" | ") for r in rows[2:])
+    assert mine[4:6] == ["0.0100 / 0.0200 / 0.0000", "1.000 / 1.000 / 0.000"]
+    assert theirs[1:4] == ["12, 3400 (every 150)", "3400.2", "1.000 / 0.500 / 0.250"]
+    assert theirs[4:6] == ["0.0100 / 0.0200 / –", "1.000 / 1.000 / –"]
+
+
+def test_the_harness_peer_logs_sb3s_records_and_its_sigma_without_changing_the_run(tmp_path):
+    pytest.importorskip("sb3_contrib")
+    pytest.importorskip("mujoco")
+    import csv
+
+    from benchmarks.run import CELLS_BY_NAME, run_sb3
+
+    cell = CELLS_BY_NAME["trpo/Hopper-v5"]
+    logged = run_sb3(cell, 4096, 0, log_dir=str(tmp_path))
+    with (tmp_path / "progress.csv").open() as f:
+        first, second = list(csv.DictReader(f))
+    assert float(first["diag/sigma"]) == 1.0  # log_std_init 0, as the first rollout starts
+    assert float(second["diag/sigma"]) != 1.0  # moved by the first update, whose records SB3 writes in this row
+    assert [float(r["time/total_timesteps"]) for r in (first, second)] == [2048, 4096]
+    assert not first.get("train/kl_divergence_loss") and 0 <= float(second["train/kl_divergence_loss"]) < 0.01
+    assert run_sb3(cell, 4096, 0).final_mean == logged.final_mean
+
+
 def test_the_queue_order_runs_ours_on_every_seed_and_the_peers_on_the_first_before_the_peers_later_seeds():
     from benchmarks.run import CELLS_BY_NAME, Run, queue_order, runners_of
 
