@@ -634,11 +634,16 @@ def _median_to(rows: list[Result], field: str = "steps_to_threshold") -> float |
     return None if not np.isfinite(m) else m
 
 
-def ratios(results: list[Result]) -> str:
+def ratios(results: list[Result], suite: str | None = None) -> str:
     """Per cell with a peer: median frames/s of pg_torchrl over the peer's (and the target where issue 6 set
-    one), median steps to the threshold of each (unreached seeds count as infinite), final returns."""
-    out = ["| cell | peer | frames/s, ours / peer (target) | steps to threshold, ours vs peer (median; reached) | "
-           "final eval return, ours vs peer |", "|---|---|---:|---:|---:|"]
+    one), median steps to the threshold of each (unreached seeds count as infinite), final returns (means over
+    seeds). ``suite="mujoco"``: no speed verdicts (its runs take days, paused and resumed on a shared machine:
+    their wall-time frames/s are no speed measurement; ``--suite speed`` is), and the final return judged
+    instead: ours ≥ the peer's mean over its seeds."""
+    long_runs = suite == "mujoco"
+    out = ["| cell | peer | frames/s, ours / peer (" + ("wall time, not a speed verdict" if long_runs else "target")
+           + ") | steps to threshold, ours vs peer (median; reached) | final eval return, ours vs peer"
+           + (" (seeds; ≥ the peer's mean)" if long_runs else "") + " |", "|---|---|---:|---:|---:|"]
     cells = list(dict.fromkeys(r.cell for r in _ordered(results)))
     for cell in cells:
         ours = [r for r in results if r.cell == cell and r.implementation == "pg_torchrl"]
@@ -648,7 +653,8 @@ def ratios(results: list[Result]) -> str:
                 continue
             ratio = statistics.median(r.fps for r in ours) / statistics.median(r.fps for r in theirs)
             target = SPEED_TARGETS.get(cell) if peer != "TorchRL-native" else None
-            verdict = "" if target is None else f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'}" + \
+            verdict = "" if target is None or long_runs else \
+                f" (≥ {target:g}×: {'met' if ratio >= target else 'missed'}" + \
                 ("" if CELLS_BY_NAME[cell].same_settings else ", different settings") + ")"
             so, sp = _median_to(ours), _median_to(theirs)
             if sp is None:
@@ -659,8 +665,10 @@ def ratios(results: list[Result]) -> str:
             n_p = sum(r.steps_to_threshold is not None for r in theirs)
             fo, fp = np.mean([r.final_mean for r in ours]), np.mean([r.final_mean for r in theirs])
             zoo = f" (RL Zoo published: {ZOO_SCORES[cell][0]:.1f})" if cell in ZOO_SCORES else ""
+            final = f"{fo:.1f} vs {fp:.1f}" + (f" ({len(ours)} vs {len(theirs)}; "
+                                              f"{'met' if fo >= fp else 'missed'})" if long_runs else "")
             out.append(f"| {cell} | {peer} | {ratio:.2f}×{verdict} | {_fmt(so)} ({n_o}/{len(ours)}) vs {_fmt(sp)} "
-                       f"({n_p}/{len(theirs)}){steps_verdict} | {fo:.1f} vs {fp:.1f}{zoo} |")
+                       f"({n_p}/{len(theirs)}){steps_verdict} | {final}{zoo} |")
     return "\n".join(out)
 
 
@@ -751,7 +759,7 @@ def main(argv=None):
         return _job(args.job)
     if args.from_json:
         results = [Result(**r) for r in json.loads(args.from_json.read_text())]
-        table = markdown(results, args.suite) + "\n\n" + ratios(results)
+        table = markdown(results, args.suite) + "\n\n" + ratios(results, args.suite)
         print(table)
         if args.markdown:
             args.markdown.write_text(table + "\n")
@@ -830,7 +838,7 @@ def main(argv=None):
                 cores = ", ".join(map(str, _cpus(args.jobs)))
                 print(f"  {cell.name} seed {seed}: {len(group)} runs side by side (cores {cores})", flush=True)
             _save(out_json, results)
-    table = markdown(results, args.suite) + "\n\n" + ratios(results)
+    table = markdown(results, args.suite) + "\n\n" + ratios(results, args.suite)
     if args.suite == "speed" and not args.cells:
         table += "\n\n" + floors(args.rounds_floors)
     print("\n" + table)

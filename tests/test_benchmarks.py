@@ -126,6 +126,14 @@ def test_ratios_table_medians_and_verdicts():
     # frames/s 200 / 100; steps: ours median of (10, 30, ∞) = 30 > SB3's median of (20, 20, ∞) = 20
     assert "| 2.00× (≥ 1.5×: met) |" in row
     assert "30 (2/3) vs 20 (2/3) — missed" in row and "101.0 vs 101.0" in row
+    # the 1M suite: no speed verdict on its wall-time frames/s; the final return against the peer's mean
+    mujoco = [Result("ppo/Hopper-v5", impl, "x", seed, 1000, 100.0, 100.0, 1.0, None, None, final, 0.0, 1.0)
+              for impl, seed, final in [("pg_torchrl", 0, 900.0), ("pg_torchrl", 1, 1200.0),
+                                        ("Stable-Baselines3 2.9", 0, 1000.0)]]
+    (row,) = [line for line in ratios(mujoco, "mujoco").splitlines() if line.startswith("| ppo")]
+    assert "| 1.00× |" in row and "1050.0 vs 1000.0 (2 vs 1; met)" in row
+    (row,) = [line for line in ratios(mujoco[::2], "mujoco").splitlines() if line.startswith("| ppo")]
+    assert "900.0 vs 1000.0 (1 vs 1; missed)" in row
 
 
 def test_every_budget_is_whole_batches_on_both_sides():
