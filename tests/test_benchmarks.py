@@ -365,6 +365,28 @@ def test_diagnose_summary_reads_trpo_and_the_peers_logs_a_continued_part_replaci
     assert theirs[4:6] == ["0.0100 / 0.0200 / –", "1.000 / 1.000 / –"]
 
 
+def test_diagnose_runs_the_configs_peer_cell_and_keeps_each_starts_log(tmp_path):
+    import json
+
+    from benchmarks.diagnose import _peer_command, _series
+
+    run = tmp_path / "sb3_s1"
+    (run / "logs").mkdir(parents=True)
+    head = "time/total_timesteps,diag/sigma\n"
+    for k, rows in enumerate(["100,1.0\n200,0.9\n", "200,0.8\n"]):  # a start, killed; a second, killed
+        (run / "logs" / "progress.csv").write_text(head + rows)
+        cmd = _peer_command(ROOT / "configs" / "trpo_hopper.yaml", 1, 4096, run)
+        assert sorted(p.name for p in (run / "logs").iterdir()) == [f"progress_{i}.csv" for i in range(k + 1)]
+    spec = json.loads(cmd[-1])
+    assert cmd[1:4] == ["-m", "benchmarks.run", "--job"]
+    assert (spec["cell"], spec["runner"], spec["seed"], spec["frames"]) == ("trpo/Hopper-v5", "sb3", 1, 4096)
+    assert spec["run_dir"] == str(run) and spec["log_dir"] == str(run / "logs")
+    (run / "logs" / "progress.csv").write_text(head + "300,0.7\n")  # the third start's
+    assert _series(run, "diag/sigma") == [(100, 1.0), (200, 0.8), (300, 0.7)]
+    with pytest.raises(SystemExit, match="no benchmarks.run cell runs ppo_hopper_cleanrl.yaml with a peer"):
+        _peer_command(ROOT / "configs" / "ppo_hopper_cleanrl.yaml", 0, 4096, run)
+
+
 def test_the_harness_peer_logs_sb3s_records_and_its_sigma_without_changing_the_run(tmp_path):
     pytest.importorskip("sb3_contrib")
     pytest.importorskip("mujoco")
