@@ -3,6 +3,8 @@ stands still, not only whether.
 
     python -m benchmarks.diagnose configs/ppo_hopper.yaml --frames 300032 --seeds 0 \\
         --arm config= --arm no-reward-norm=env.normalize_reward=false --arm log-std-0=model.init_log_std=0
+    python -m benchmarks.diagnose configs/trpo_hopper.yaml --frames 1001472 --seeds 0 1 --eval-every 51200 \\
+        --peer --arm config=
 
 Each arm is one ``pg-torchrl train`` run per seed with the CSV logger, in ``runs/diagnose/<config>/<arm>_s<seed>/``;
 two run side by side, one core each (``--jobs``). A finished run is kept (``--resume`` continues an interrupted
