@@ -270,8 +270,10 @@ def run_ours(cell: Cell, frames: int, seed: int, overrides: tuple[str, ...] = ()
         path = ROOT / "configs" / cell.config
         fpb = load_config(path, list(overrides)).collector.frames_per_batch
         every = max(1, round(SAVE_EVERY / fpb)) if run_dir is not None else 0
+        # a directory without a checkpoint holds a run killed before its first save: nothing to continue
+        fresh = ["logger.overwrite=true"] if run_dir is not None and Path(run_dir).exists() else []
         cfg = load_config(path, [
-            *overrides, "logger.backend=none", "logger.progress=false", f"logger.checkpoint_interval={every}",
+            *overrides, *fresh, "logger.backend=none", "logger.progress=false", f"logger.checkpoint_interval={every}",
             "eval.episodes=10", f"collector.total_frames={frames}", f"seed={seed}",
             f"eval.interval={cell.eval_every // fpb}"])
         trainer = Trainer(cfg, run_dir=run_dir or tempfile.mkdtemp())

@@ -295,6 +295,20 @@ def test_resume_continues_a_run_killed_halfway_from_its_own_save(tmp_path):
     assert resumed["curve"] == whole["curve"] and resumed["final_mean"] == whole["final_mean"]
 
 
+def test_a_run_killed_before_its_first_save_starts_again_in_its_directory(tmp_path):
+    """The run's directory holds the config and the lock of a run killed before its first checkpoint: --resume
+    starts the run again there instead of refusing the directory."""
+    from benchmarks.run import CELLS_BY_NAME, run_ours
+
+    run_dir = tmp_path / "a2c_CartPole-v1" / "pg_torchrl_s0_2000"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.yaml").write_text("algorithm: a2c\n")
+    (run_dir / ".lock").write_text("12345")
+    result = run_ours(CELLS_BY_NAME["a2c/CartPole-v1"], 2000, 0, run_dir=str(run_dir))
+    assert result.frames == 2000 and result.resumed_at == [] and (run_dir / "checkpoint.pt").is_file()
+    assert (run_dir / "config.yaml").read_text() != "algorithm: a2c\n"
+
+
 def _harness_at(out, *args):
     cmd = [sys.executable, "-m", "benchmarks.run", "--json", str(out), "--plots", str(out.parent / "plots"), *args]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
