@@ -170,8 +170,8 @@ def main(argv: list[str] | None = None) -> None:
         if not sep or not name:
             raise SystemExit(f"--arm {spec!r}: expected NAME=OVERRIDES (NAME= for the config as it is)")
         arms[name] = overrides.split()
-    if PEER in arms and args.peer:
-        raise SystemExit(f"--arm {PEER}: the peer's name with --peer; name the arm otherwise")
+    if PEER in arms:  # its runs' directories are read as the peer's
+        raise SystemExit(f"--arm {PEER}: the name of the peer's arm (--peer); name the arm otherwise")
     runs, jobs = {}, []
     for seed in args.seeds:
         for name, overrides in [*arms.items(), *([(PEER, None)] if args.peer else [])]:

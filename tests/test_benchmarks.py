@@ -399,6 +399,12 @@ def test_diagnose_runs_the_configs_peer_cell_and_keeps_each_starts_log(tmp_path)
     assert _series(run, "diag/sigma") == [(100, 1.0), (200, 0.8), (300, 0.7)]
     with pytest.raises(SystemExit, match="no benchmarks.run cell runs ppo_hopper_cleanrl.yaml with a peer"):
         _peer_command(ROOT / "configs" / "ppo_hopper_cleanrl.yaml", 0, 4096, run)
+    from benchmarks.diagnose import main
+
+    with pytest.raises(SystemExit, match="--arm sb3: the name of the peer's arm"):  # before any run starts
+        main([str(ROOT / "configs" / "trpo_cartpole.yaml"), "--frames", "1024", "--arm", "sb3=", "--out",
+              str(tmp_path / "refused")])
+    assert not (tmp_path / "refused").exists()
 
 
 def test_the_harness_peer_logs_sb3s_records_and_its_sigma_without_changing_the_run(tmp_path):
