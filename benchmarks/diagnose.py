@@ -24,7 +24,10 @@ sb3-contrib at RL Zoo's settings) on each seed as one more arm, ``sb3_s<seed>``,
 evaluation curve is the harness's, its columns SB3's own records of the same quantities (``train/approx_kl``,
 ``train/clip_fraction``; ``train/kl_divergence_loss`` — per action dim already —,
 ``train/is_line_search_success``; ``train/explained_variance``) and σ̄ from its log-std parameter. SB3 writes an
-update's records into the next rollout's row, one batch later than ours, and the last update's nowhere.
+update's records into the next rollout's row, one batch later than ours, and the last update's nowhere. SB3's
+PPO KL and clip fraction are means over all the epochs' minibatches, ours over the last epoch's (larger, as the
+policy has moved further by then): for like with like, give our arm ``ppo.target_kl=1e9``, which computes the
+diagnostics on every step and never stops early (the same run, averaged as SB3 averages).
 """
 from __future__ import annotations
 
