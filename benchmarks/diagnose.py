@@ -27,7 +27,8 @@ evaluation curve is the harness's, its columns SB3's own records of the same qua
 update's records into the next rollout's row, one batch later than ours, and the last update's nowhere. SB3's
 PPO KL and clip fraction are means over all the epochs' minibatches, ours over the last epoch's (larger, as the
 policy has moved further by then): for like with like, give our arm ``ppo.target_kl=1e9``, which computes the
-diagnostics on every step and never stops early (the same run, averaged as SB3 averages).
+diagnostics on every step and never stops early. That is the same run where the policy's entropy has a closed
+form (the Gaussian configs); a TanhNormal's is sampled, a draw per diagnosed step.
 """
 from __future__ import annotations
 
