@@ -132,3 +132,17 @@ def test_new_tensordict_is_the_checked_constructors_tensordict():
     assert set(ours.keys()) == set(theirs.keys()) and all(ours[k] is entries[k] for k in entries)
     ours.set("x", torch.ones(3))  # an ordinary, unlocked TensorDict
     assert (ours["x"] == 1).all()
+
+
+def test_module_buffers_is_the_dict_a_modules_buffers_live_in():
+    import torch
+
+    from pg_torchrl.envs import RunningObsNorm
+    from pg_torchrl.envs.compat import module_buffers
+
+    t = RunningObsNorm((3,))
+    assert set(module_buffers(t)) == {"mean", "var", "count"} and module_buffers(t)["mean"] is t.mean
+    t.mean = torch.ones(3, dtype=torch.float64)  # assigning a registered buffer replaces it there
+    t.to(torch.float32)  # so does Module.to
+    assert module_buffers(t)["mean"] is t.mean and module_buffers(t)["var"] is t.var
+    assert t.mean.dtype == torch.float32

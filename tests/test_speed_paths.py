@@ -108,6 +108,22 @@ def test_fused_frozen_twin_normalizes_with_the_training_statistics_and_never_cou
     torch.testing.assert_close(again["observation"], train.normalize(raw_env.reset()["observation"]))
 
 
+def test_fused_normalizations_read_a_replaced_statistics_buffer():
+    """The numpy twins keep views of the transforms' buffers: a buffer replaced by assignment (not copied in
+    place) is read from then on, for the observations and the reward scale."""
+    obs_norm, reward_norm = RunningObsNorm((3,)), RewardNormalization(gamma=0.99, num_envs=1)
+    env, raw_env = make_env("Pendulum-v1", 1, seed=0, obs_norm=obs_norm, reward_norm=reward_norm), \
+        make_env("Pendulum-v1", 1, seed=0)
+    _rollout(env, 5)
+    _rollout(raw_env, 5)
+    obs_norm.mean = torch.full((3,), 2.0, dtype=torch.float64)
+    obs_norm.var, obs_norm.count = torch.full((3,), 4.0, dtype=torch.float64), torch.tensor(1e9, dtype=torch.float64)
+    reward_norm.var, reward_norm.count = torch.tensor(1e6, dtype=torch.float64), torch.tensor(1e12, dtype=torch.float64)
+    ours, raw = _rollout(env, 3, seed=1), _rollout(raw_env, 3, seed=1)
+    torch.testing.assert_close(ours["next", "observation"], (raw["next", "observation"] - 2.0) / 2.0, atol=1e-5, rtol=0)
+    torch.testing.assert_close(ours["next", "reward"], raw["next", "reward"] / 1000.0, atol=1e-5, rtol=1e-4)
+
+
 def test_fused_shaping_uses_raw_observations_under_observation_normalization():
     """Φ(s) and Φ(s') both of the raw observations, also with a (fitted) ObservationNorm after the shaping;
     the fused path and the TorchRL transforms agree; "episode_reward" is the true return."""

@@ -12,6 +12,8 @@
 - gymnasium's ``SyncVectorEnv.envs``, ``_env_obs``, ``_observations``, ``_rewards``, ``_terminations``,
   ``_truncations``, ``_autoreset_envs`` (:func:`sync_vector_step`, its step without the infos).
 - tensordict's ``TensorDict._new_unsafe`` (:func:`new_tensordict`, a TensorDict without per-entry checks).
+- torch's ``nn.Module._buffers`` (:func:`module_buffers`: the fused normalizations read their transform's
+  statistics there each step).
 - TorchRL's ``CSVLogger.experiment.files`` (one open file per scalar; :func:`flush_logger`).
 """
 from __future__ import annotations
@@ -26,7 +28,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from tensordict import TensorDict
 
 __all__ = ["MaskedResetCartPoleVectorEnv", "generic_step_needed", "lean_steppable", "sync_vector_step",
-           "new_tensordict", "envpool_pool", "set_np_random", "flush_logger"]
+           "new_tensordict", "module_buffers", "envpool_pool", "set_np_random", "flush_logger"]
 
 
 class MaskedResetCartPoleVectorEnv(CartPoleVectorEnv):
@@ -86,6 +88,12 @@ def new_tensordict(entries: dict[str, torch.Tensor], batch_size: torch.Size, dev
     """``TensorDict(entries, batch_size, device)`` without its per-entry checks and copies: for flat
     ``entries`` of tensors already on ``device`` whose leading dims are ``batch_size`` (the caller's promise)."""
     return TensorDict._new_unsafe(entries, batch_size, device, nested=False)
+
+
+def module_buffers(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """``module``'s buffers by name, the dict ``register_buffer``, assignment and ``Module.to`` write (a plain
+    dict lookup, where ``getattr`` goes through ``nn.Module.__getattr__``)."""
+    return module._buffers
 
 
 def envpool_pool(env) -> Any:

@@ -23,6 +23,7 @@ reaches the statistics, the policy or the weights: :func:`check_finite` on the n
 """
 from __future__ import annotations
 
+import math
 import operator
 
 import numpy as np
@@ -30,6 +31,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import ObservationNorm, Transform
 
+from pg_torchrl.envs.compat import module_buffers
 from pg_torchrl.envs.obs_norm import RunningObsNorm
 from pg_torchrl.envs.reward_norm import RewardNormalization
 from pg_torchrl.envs.running_stats import update_moments_np_
@@ -135,10 +137,12 @@ class _Views:
 
     def __init__(self, t: Transform):
         self.t, self._tensors, self._arrays = t, None, None
-        self._get = operator.attrgetter(*self.names)  # one C-level call for all the buffers (a tuple: 2+ names)
+        # one C-level lookup of all the buffers (a tuple: 2+ names) in the module's buffer dict: getattr goes
+        # through nn.Module.__getattr__, ~1 µs a buffer
+        self._get = operator.itemgetter(*self.names)
 
     def views(self) -> tuple[np.ndarray, ...]:
-        tensors = self._get(self.t)
+        tensors = self._get(module_buffers(self.t))
         if self._tensors is None or not all(map(operator.is_, tensors, self._tensors)):
             self._tensors, self._arrays = tensors, tuple(x.numpy() for x in tensors)
         return self._arrays
@@ -150,15 +154,32 @@ class _RewardNorm(_Views):
     def step(self, s: StepArrays) -> None:
         t = self.t
         returns, mean, var, count = self.views()
-        r = s.reward.astype(np.float64)
-        if r.shape[0] != returns.shape[0]:
+        if s.reward.shape[0] != returns.shape[0]:
             raise ValueError(f"RewardNormalization was built for {returns.shape[0]} envs, the reward has "
-                             f"{r.shape[0]} entries")
+                             f"{s.reward.shape[0]} entries")
+        if returns.shape[0] == 1:
+            return self._step_one(s, returns, mean, var, count)
+        r = s.reward.astype(np.float64)
         returns *= t.gamma  # eq. (1)
         returns += r
         update_moments_np_(mean, var, count, returns)  # eq. (2)
         s.reward = _clip(r / np.sqrt(var + t.epsilon), t.clip).astype(np.float32)  # eq. (3)
         returns[s.done] = 0.0  # eq. (4)
+
+    def _step_one(self, s: StepArrays, returns, mean, var, count) -> None:
+        """Eqs. (1)–(4) for one env on Python floats: float64 arithmetic as numpy's, in the same order
+        (the one-row update of :func:`~pg_torchrl.envs.running_stats.update_moments_np_`), without a numpy
+        call per operation on 0-d and one-element arrays."""
+        t = self.t
+        r = float(s.reward[0])
+        ret = float(returns[0]) * t.gamma + r  # eq. (1)
+        m, v, c = float(mean), float(var), float(count)
+        delta, total = ret - m, c + 1.0  # eq. (2)
+        m2 = v * c + delta * delta * c / total
+        mean[...], var[...], count[...] = m + delta / total, m2 / total, total
+        scaled = r / math.sqrt(m2 / total + t.epsilon)  # eq. (3)
+        s.reward = np.array([min(max(scaled, -t.clip), t.clip)], dtype=np.float32)
+        returns[0] = 0.0 if s.done[0] else ret  # eq. (4)
 
     def reset(self, obs: np.ndarray) -> np.ndarray:
         return obs
@@ -167,20 +188,21 @@ class _RewardNorm(_Views):
 class _RunningObsNorm(_Views):
     names = ("mean", "var", "count")
 
-    def _normalize(self, obs: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:  # eq. (3)
+    def _normalize(self, x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:  # eq. (3), x float64
         t = self.t
-        out = (obs.astype(np.float64) - mean) / np.sqrt(var + t.epsilon)
-        return _clip(out, t.clip).astype(np.float32)
+        out = np.subtract(x, mean)
+        return _clip(np.divide(out, np.sqrt(var + t.epsilon), out=out), t.clip).astype(np.float32)
 
     def step(self, s: StepArrays) -> None:
         mean, var, count = self.views()
+        x = s.obs.astype(np.float64)  # one float64 copy for the statistics and eq. (3)
         if self.t.update_stats:  # eqs. (1)–(2)
-            update_moments_np_(mean, var, count, s.obs.reshape(-1, *mean.shape).astype(np.float64))
-        s.obs = self._normalize(s.obs, mean, var)
+            update_moments_np_(mean, var, count, x.reshape(-1, *mean.shape))
+        s.obs = self._normalize(x, mean, var)
 
     def reset(self, obs: np.ndarray) -> np.ndarray:
         mean, var, _ = self.views()
-        return self._normalize(obs, mean, var)  # normalized, not counted
+        return self._normalize(obs.astype(np.float64), mean, var)  # normalized, not counted
 
 
 class _FixedObsNorm:

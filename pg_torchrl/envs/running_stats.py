@@ -31,11 +31,11 @@ def update_moments_np_(mean: np.ndarray, var: np.ndarray, count: np.ndarray, x: 
     their Python-level overhead (a third of the cost on one row)."""
     n = x.shape[0]
     if n == 1:  # one row (one env): x̄ = x, s² = 0; the same floats as the general case, in fewer numpy calls
-        delta = x[0] - mean
-        total = count + 1
-        m2 = var * count + delta * delta * count / total
-        mean[...] = mean + delta / total  # eq. (1)
-        var[...] = m2 / total  # eq. (2)
+        c = float(count)  # the 0-d count as a Python float: the same float64 products, without 0-d array ops
+        delta, total = x[0] - mean, c + 1.0
+        m2 = var * c + delta * delta * c / total
+        np.add(mean, delta / total, out=mean)  # eq. (1)
+        np.divide(m2, total, out=var)  # eq. (2)
         count[...] = total
         return
     batch_mean = np.add.reduce(x, axis=0) / n

@@ -284,7 +284,7 @@ def _env_action(env: VectorGymEnv, action: torch.Tensor) -> np.ndarray:
     """The action the gymnasium envs get: continuous ones in the env's dtype, clipped to the box when
     ``clip_actions`` (an unsquashed Normal sample may leave it; the batch keeps the sampled action, whose
     log-probability the losses use)."""
-    action = action.detach().cpu().numpy()
+    action = action.numpy(force=True)  # detached, on the CPU: one call
     dtype = env.vec_env.single_action_space.dtype
     if env._bounds is not None:  # np.clip's value, without its Python-level dispatch
         return np.minimum(np.maximum(action, env._bounds[0]), env._bounds[1]).astype(dtype, copy=False)
