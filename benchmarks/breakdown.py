@@ -23,12 +23,12 @@ Parts (1 torch thread, CartPole-v1):
   trpo-fps     TRPO training frames/s on CartPole-v1 with configs/trpo_cartpole.yaml's settings on both
                sides (8 envs × 256 steps per update; the harness's TRPO cell runs each side's own tuned
                settings instead), 51,200 frames, rounds interleaved
-  collector, finite-check, minibatch, direct-calls, compile
+  collector, collector-parts, finite-check, minibatch, direct-calls, compile
                the fast paths against their references (benchmarks/fast_paths.py: the fused transforms on
-               Hopper × 1 against TorchRL's and a plain loop, the finite check's cost on CartPole × 8, the PPO
-               minibatch step against bare torch and Adam fused against foreach, the losses' direct network
-               calls and one parameter group against the stock calls and one group per network,
-               optim.compile's PPO update against the eager one on CartPole and Hopper)
+               Hopper × 1 against TorchRL's and a plain loop, and split inside the loop; the finite check on
+               CartPole × 8; the PPO minibatch step against bare torch, Adam fused against foreach; the losses'
+               direct network calls and one parameter group against the stock calls and one group per
+               network; optim.compile's PPO update against the eager one on CartPole and Hopper)
 """
 from __future__ import annotations
 
@@ -380,7 +380,7 @@ PARTS = {"overhead": part_overhead, "plain-loop": part_plain_loop, "backends": p
          "shape-checks": part_shape_checks, "trpo-update": part_trpo_update, "trpo-fps": part_trpo_fps,
          "collector": _fast_path("part_collector"), "finite-check": _fast_path("part_finite_check"),
          "minibatch": _fast_path("part_minibatch"), "direct-calls": _fast_path("part_direct_calls"),
-         "compile": _fast_path("part_compile")}
+         "compile": _fast_path("part_compile"), "collector-parts": _fast_path("part_collector_parts")}
 
 
 def main(argv=None):

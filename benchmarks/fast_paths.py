@@ -5,6 +5,9 @@ interleaved, medians):
                reward normalization, 256×256 tanh-normal policy): the transforms fused into VectorGymEnv's
                step, the same transforms as TorchRL transforms (TransformedEnv), and a plain gymnasium loop
                with the same policy (no normalization)
+  collector-parts
+               the same fused collector step split inside the running loop (policy, env step, gymnasium's own
+               step, TorchRL's rollout) against the plain loop's policy and env
   finite-check one Collector step of CartPole ×8 (64×64 policy) with env.check_finite on and off
   minibatch    one PPO minibatch step (256 of 2048, configs/ppo_cartpole.yaml's loss: slice, loss, backward,
                clip, Adam) as PPOUpdate runs it, against bare torch on the same networks and tensors; and
@@ -21,11 +24,15 @@ interleaved, medians):
 """
 from __future__ import annotations
 
+import statistics
+import time
+
 import torch
 
 from benchmarks.breakdown import _interleaved
 
-__all__ = ["part_collector", "part_finite_check", "part_minibatch", "part_direct_calls", "part_compile"]
+__all__ = ["part_collector", "part_collector_parts", "part_finite_check", "part_minibatch", "part_direct_calls",
+           "part_compile"]
 
 
 def _collector(env, actor, frames):
@@ -287,3 +294,79 @@ def part_compile(rounds: int, configs=("ppo_cartpole.yaml", "ppo_hopper.yaml"), 
         else:
             os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache
     print()
+
+
+def _timed(acc: dict, name: str, fn):
+    """``fn`` with its wall time added to ``acc[name]`` (seconds) at every call."""
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        out = fn(*args, **kwargs)
+        acc[name] = acc.get(name, 0.0) + time.perf_counter() - start
+        return out
+    return wrapper
+
+
+def part_collector_parts(rounds: int, env_id: str = "Hopper-v5", batch: int = 512, batches: int = 8) -> None:
+    """The collector step of :func:`part_collector` (fused normalizations) split inside the running loop:
+    its policy call, its env's ``step_and_maybe_reset`` and, within that, gymnasium's own step of the sub-env,
+    each timed where the collector calls it; against the plain loop's policy (forward, ``Normal`` sample and
+    log-prob, tanh) and env (gymnasium's step and reset). Timed alone (``timeit``), a call costs 2–4× less than
+    here, between two MuJoCo steps."""
+    import gymnasium as gym
+
+    from pg_torchrl.envs import RewardNormalization, RunningObsNorm, make_env
+    from pg_torchrl.models import make_actor
+
+    torch.manual_seed(0)
+    shape = gym.make(env_id).observation_space.shape
+    env = make_env(env_id, 1, seed=0, obs_norm=RunningObsNorm(shape),
+                   reward_norm=RewardNormalization(gamma=0.99, num_envs=1))
+    actor = make_actor(env, hidden_sizes=(256, 256))
+    ours: dict = {}
+    actor.forward = _timed(ours, "policy", actor.forward)  # instance attributes: the collector calls these
+    env.step_and_maybe_reset = _timed(ours, "env", env.step_and_maybe_reset)
+    sub = env.vec_env.envs[0]
+    sub.step = _timed(ours, "gymnasium step", sub.step)
+    c, it = _collector(env, actor, batch)
+    net = actor.module[0].module
+    plain_env, plain = gym.make(env_id), {}
+    obs = [plain_env.reset(seed=0)[0]]
+
+    def plain_batch():
+        with torch.no_grad():
+            for _ in range(batch):
+                start = time.perf_counter()
+                loc, scale = net(torch.as_tensor(obs[0], dtype=torch.float32)[None])
+                dist = torch.distributions.Normal(loc, scale)
+                u = dist.sample()
+                dist.log_prob(u)
+                action = torch.tanh(u)[0].numpy()
+                mid = time.perf_counter()
+                o, _, te, tr, _ = plain_env.step(action)
+                obs[0] = plain_env.reset()[0] if te or tr else o
+                plain["policy"] = plain.get("policy", 0.0) + mid - start
+                plain["env"] = plain.get("env", 0.0) + time.perf_counter() - mid
+
+    rows = {name: [] for name in ("policy", "env", "gymnasium step", "the rest", "total", "plain policy",
+                                  "plain env", "plain total")}
+    next(it)
+    plain_batch()  # warm-up
+    for _ in range(rounds):
+        for acc, run, prefix in ((ours, lambda: next(it), ""), (plain, plain_batch, "plain ")):
+            acc.clear()
+            start = time.perf_counter()
+            for _ in range(batches):
+                run()
+            total = time.perf_counter() - start
+            for name, value in list(acc.items()) + [("total", total)]:
+                rows[prefix + name].append(1e6 * value / (batch * batches))
+        rows["the rest"].append(rows["total"][-1] - rows["policy"][-1] - rows["env"][-1])
+    c.shutdown()
+    m = {name: statistics.median(v) for name, v in rows.items()}
+    print(f"## collector step inside the loop, {env_id} × 1, fused normalizations: µs a step, median of {rounds} "
+          f"rounds of {batches} × {batch} steps\n\n| part | collector | plain loop |\n|---|---:|---:|")
+    print(f"| policy | {m['policy']:.0f} | {m['plain policy']:.0f} |")
+    print(f"| env step (and reset) | {m['env']:.0f} | {m['plain env']:.0f} |")
+    print(f"| of it, gymnasium's step of the sub-env | {m['gymnasium step']:.0f} | |")
+    print(f"| the collector's own (TorchRL's rollout) | {m['the rest']:.0f} | |")
+    print(f"| total | {m['total']:.0f} | {m['plain total']:.0f} ({m['total'] / m['plain total']:.2f}×) |\n")

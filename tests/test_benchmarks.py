@@ -104,6 +104,22 @@ def test_direct_calls_part_times_both_paths_and_puts_the_stock_calls_back(capsys
     assert (models.PolicyActor.get_dist, _base.module_output, terms.module_output) == before
 
 
+def test_collector_parts_times_the_policy_and_the_env_where_the_collector_calls_them(capsys):
+    """One round on Pendulum (a SyncVectorEnv of one): every part timed (the instance-level wrappers were
+    called), gymnasium's step inside the env's, the ratio of the totals as printed."""
+    from benchmarks.fast_paths import part_collector_parts
+
+    part_collector_parts(1, env_id="Pendulum-v1", batch=64, batches=1)
+    rows = {line.split("|")[1].strip(): line.split("|")[2:4] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ") and not line.startswith("| part")}
+    ours = {name: float(cells[0]) for name, cells in rows.items()}
+    plain = {name: float(cells[1].split("(")[0]) for name, cells in rows.items() if cells[1].strip()}
+    assert ours["policy"] > 0 and ours["of it, gymnasium's step of the sub-env"] > 0 and plain["policy"] > 0
+    assert ours["of it, gymnasium's step of the sub-env"] < ours["env step (and reset)"] < ours["total"]
+    ratio = float(rows["total"][1].split("(")[1].rstrip(") ×"))
+    assert abs(ratio - ours["total"] / plain["total"]) < 0.01 + ratio * (0.5 / ours["total"] + 0.5 / plain["total"])
+
+
 def test_profile_rejects_an_unknown_part(capsys):
     from benchmarks import breakdown
 
