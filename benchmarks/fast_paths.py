@@ -30,6 +30,7 @@ import time
 import torch
 
 from benchmarks.breakdown import _interleaved
+from pg_torchrl.app.trainer import frozen_heap
 
 __all__ = ["part_collector", "part_collector_parts", "part_finite_check", "part_minibatch", "part_direct_calls",
            "part_compile"]
@@ -82,10 +83,12 @@ def part_collector(rounds: int, env_id: str = "Hopper-v5", steps: int = 64) -> N
                 obs[0] = plain_env.reset()[0] if te or tr else o
 
     fns = {name: (lambda it=it: next(it)) for name, (_, it) in collectors.items()}
-    m = _interleaved({**fns, "plain": plain}, rounds, calls=5, per_call=steps)
+    with frozen_heap():  # all three as the trainer's loop runs (a plain loop's garbage collection costs too)
+        m = _interleaved({**fns, "plain": plain}, rounds, calls=5, per_call=steps)
     for c, _ in collectors.values():
         c.shutdown()
-    _table(f"collector step, {env_id} × 1, obs + reward normalization: median of {rounds} interleaved rounds",
+    _table(f"collector step, {env_id} × 1, obs + reward normalization, heap frozen as in the trainer's loop: median "
+           f"of {rounds} interleaved rounds",
            [("fused into VectorGymEnv", m["fused"], m["plain"]), ("TorchRL transforms", m["torchrl"], m["plain"]),
             ("plain gymnasium loop, same policy", m["plain"], m["plain"])], "plain")
 
@@ -351,20 +354,21 @@ def part_collector_parts(rounds: int, env_id: str = "Hopper-v5", batch: int = 51
                                   "plain env", "plain total")}
     next(it)
     plain_batch()  # warm-up
-    for _ in range(rounds):
-        for acc, run, prefix in ((ours, lambda: next(it), ""), (plain, plain_batch, "plain ")):
-            acc.clear()
-            start = time.perf_counter()
-            for _ in range(batches):
-                run()
-            total = time.perf_counter() - start
-            for name, value in list(acc.items()) + [("total", total)]:
-                rows[prefix + name].append(1e6 * value / (batch * batches))
-        rows["the rest"].append(rows["total"][-1] - rows["policy"][-1] - rows["env"][-1])
+    with frozen_heap():  # both as the trainer's loop runs
+        for _ in range(rounds):
+            for acc, run, prefix in ((ours, lambda: next(it), ""), (plain, plain_batch, "plain ")):
+                acc.clear()
+                start = time.perf_counter()
+                for _ in range(batches):
+                    run()
+                total = time.perf_counter() - start
+                for name, value in list(acc.items()) + [("total", total)]:
+                    rows[prefix + name].append(1e6 * value / (batch * batches))
+            rows["the rest"].append(rows["total"][-1] - rows["policy"][-1] - rows["env"][-1])
     c.shutdown()
     m = {name: statistics.median(v) for name, v in rows.items()}
-    print(f"## collector step inside the loop, {env_id} × 1, fused normalizations: µs a step, median of {rounds} "
-          f"rounds of {batches} × {batch} steps\n\n| part | collector | plain loop |\n|---|---:|---:|")
+    print(f"## collector step inside the loop, {env_id} × 1, fused normalizations, heap frozen: µs a step, median of "
+          f"{rounds} rounds of {batches} × {batch} steps\n\n| part | collector | plain loop |\n|---|---:|---:|")
     print(f"| policy | {m['policy']:.0f} | {m['plain policy']:.0f} |")
     print(f"| env step (and reset) | {m['env']:.0f} | {m['plain env']:.0f} |")
     print(f"| of it, gymnasium's step of the sub-env | {m['gymnasium step']:.0f} | |")

@@ -317,3 +317,36 @@ def test_optim_compile_compiles_the_update_and_prints_the_first_updates_time(tmp
     assert out.count("optim.compile: the first update took") == 1 and f"cached in {cache})" in out
     assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == cache
     assert counter.frame_count == 2 and math.isfinite(summary["eval_return"])  # with / without diagnostics
+
+
+@pytest.mark.parametrize("frozen_before", [False, True])
+def test_the_loop_runs_with_the_heap_frozen_and_gives_it_back(tmp_path, frozen_before):
+    """The objects alive when training starts are out of the garbage collector's full collections while the loop
+    runs (gc.freeze), back in them afterwards, also after an error; a heap the program froze itself stays frozen."""
+    import gc
+
+    trainer = Trainer(tiny(tmp_path))
+    seen = []
+    original = trainer.update.step
+
+    def step(batch, index):
+        seen.append(gc.get_freeze_count())
+        return original(batch, index)
+
+    trainer.update.step = step  # what the update's __call__ runs on each batch
+    if frozen_before:
+        gc.freeze()
+    try:
+        before = gc.get_freeze_count()
+        trainer.train()
+        assert len(seen) == 3 and min(seen) > 0
+        # (frozen objects freed by their reference counts leave the count: not equal, but not given back)
+        assert gc.get_freeze_count() == 0 if not frozen_before else gc.get_freeze_count() > 0.9 * before
+        if not frozen_before:  # the same after an error in the loop
+            failing = Trainer(tiny(tmp_path / "again"))
+            failing.update.step = lambda batch, index: (seen.append(gc.get_freeze_count()), 1 / 0)
+            with pytest.raises(ZeroDivisionError):
+                failing.train()
+            assert seen[-1] > 0 and gc.get_freeze_count() == 0
+    finally:
+        gc.unfreeze()

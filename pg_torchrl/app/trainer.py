@@ -7,7 +7,9 @@ update — from the registry (:mod:`pg_torchrl.app.algorithms`).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import math
 import os
 import time
@@ -169,7 +171,7 @@ class Trainer:
         if self._wants_lock and not self.dir.locked:
             self.dir.lock()
         try:
-            with faults.reported(self):  # a fault: one line naming it, where, and the checkpoint to resume from
+            with faults.reported(self), frozen_heap():  # a fault: one line naming it, where, and the checkpoint
                 return _run(self)
         finally:
             self.close()
@@ -188,6 +190,23 @@ class Trainer:
                      path=path)
         return path
 
+
+
+@contextlib.contextmanager
+def frozen_heap():
+    """While the loop runs, the objects alive at its start (the imported libraries, the envs, the networks) are
+    out of the cyclic garbage collector's sight (``gc.freeze``): its full collections would traverse all of them
+    every few hundred steps, ≈ 25 µs a Hopper step on average (docs/benchmarks.md, "Fourth pass"). New objects
+    are collected as before; the frozen ones go back to the collector afterwards (``gc.unfreeze``). A program
+    that froze its heap itself keeps it as it was."""
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def _run(t: Trainer) -> dict:
