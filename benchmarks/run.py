@@ -69,6 +69,9 @@ THRESHOLDS = {"CartPole-v1": 475.0, "MountainCar-v0": -110.0, "Pendulum-v1": -20
 # MuJoCo: our own picks, a gait that gets somewhere (no published source; the final return is the measure there)
 THRESHOLDS.update({"Hopper-v5": 1000.0, "HalfCheetah-v5": 1500.0, "Walker2d-v5": 1000.0})
 SAVE_EVERY = 100_000  # env steps between the saves of a run that has its own directory (ours and SB3's)
+# the records of the suites that run for days (--suite mujoco): committed as runs finish, so a machine lost
+# mid-suite loses only its unfinished runs; their saves and curves' plots stay under runs/ (never committed)
+RESULTS = ROOT / "docs" / "results"
 
 
 @dataclass(frozen=True)
@@ -722,6 +725,16 @@ def schedule(args) -> str:
     return args.schedule or ("queue" if args.suite == "mujoco" else "paired")
 
 
+def _published(path: Path) -> bool:
+    """Whether ``path`` is in the repository's docs/ (tracked, committed): no saves or plots go beside it."""
+    return path.resolve().is_relative_to(ROOT / "docs")
+
+
+def _scratch(out_json: Path) -> Path:
+    """Where a suite's generated outputs go: beside its JSON, or runs/benchmarks/ for a JSON under docs/."""
+    return ROOT / "runs" / "benchmarks" if _published(out_json) else out_json.parent
+
+
 def publishes(args) -> bool:
     """``--suite full`` (or ``mujoco``) with its own cells, seeds and budgets: the run behind docs/benchmarks.md."""
     return args.suite in ("full", "mujoco", "speed") and not (args.cells or args.seeds or args.frames)
@@ -734,7 +747,12 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, nargs="+")
     parser.add_argument("--peers", nargs="+", default=["sb3", "torchrl_native"], choices=["sb3", "torchrl_native"])
     parser.add_argument("--frames", type=int, help="env steps per run for every cell (default: the suite's)")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, help="the runs' records (default: runs/benchmarks/SUITE.json; "
+                        "--suite mujoco: docs/results/mujoco.json, committed as its runs finish)")
+    parser.add_argument("--runs-dir", type=Path, help="the runs' own directories, their saves (default: "
+                        "SUITE_runs/ beside the JSON; runs/benchmarks/ for a JSON under docs/)")
+    parser.add_argument("--runners", nargs="+", choices=["pg_torchrl", "sb3", "torchrl_native"],
+                        help="run only these sides of each cell (sb3: SB3 or sb3-contrib), e.g. a peer's seeds")
     parser.add_argument("--markdown", type=Path)
     parser.add_argument("--update-doc", type=Path, help="replace the suite's table block in this markdown file "
                         "(between <!-- benchmarks.run SUITE start/end --> markers), e.g. docs/benchmarks.md")
@@ -750,7 +768,7 @@ def main(argv=None):
                         "core takes the next run as soon as its own finishes, the peers' seeds after the first "
                         "last (the default for --suite mujoco, where the returns are what counts)")
     parser.add_argument("--save-every", type=int, default=None, metavar="STEPS",
-                        help=f"env steps between a run's saves into runs/benchmarks/<suite>_runs/ (default {SAVE_EVERY:,})")
+                        help=f"env steps between a run's saves into its directory (--runs-dir; default {SAVE_EVERY:,})")
     parser.add_argument("--rounds-floors", type=int, default=5,
                         help="--suite speed: interleaved rounds of the collector and minibatch floors (default 5)")
     parser.add_argument("--job", help=argparse.SUPPRESS)
@@ -767,7 +785,7 @@ def main(argv=None):
             args.markdown.write_text(table + "\n")
         if args.update_doc:
             update_doc(args.update_doc, args.suite, table)
-        plot(results, args.plots or args.from_json.parent / f"{args.suite}_curves")
+        plot(results, args.plots or _scratch(args.from_json) / f"{args.suite}_curves")
         return None
     suite = SUITES[args.suite]
     names = args.cells or suite["cells"]
@@ -780,13 +798,17 @@ def main(argv=None):
         raise SystemExit(f"cells {unbudgeted} have no --suite {args.suite} budget (they have "
                          f"{sorted({k for c in cells for k in c.frames})}): pass --frames or another --suite")
     seeds = args.seeds or suite["seeds"]
-    out_json = args.json or ROOT / "runs" / "benchmarks" / f"{args.suite}.json"
+    out_json = args.json or (RESULTS if args.suite == "mujoco" else ROOT / "runs" / "benchmarks") / f"{args.suite}.json"
+    scratch = _scratch(out_json)  # the runs' saves and the curves' plots
+    if _published(out_json) and out_json.exists() and not args.resume:
+        raise SystemExit(f"{out_json} holds {len(json.loads(out_json.read_text()))} finished runs (committed "
+                         "records): pass --resume to keep them and run the missing ones, or --json elsewhere")
     if publishes(args):  # the whole full suite regenerates the published table and curves
         args.update_doc = args.update_doc or ROOT / "docs" / "benchmarks.md"
         if args.suite != "speed":  # the speed suite's short runs make no learning curves worth publishing
             args.plots = args.plots or ROOT / "docs" / "figures" / "benchmarks"
     out_json.parent.mkdir(parents=True, exist_ok=True)
-    runs_root = out_json.parent / f"{out_json.stem}_runs"
+    runs_root = args.runs_dir or scratch / f"{out_json.stem}_runs"
     results: list[Result] = []
     if args.resume and out_json.exists():
         results = [Result(**r) for r in json.loads(out_json.read_text())]
@@ -800,6 +822,7 @@ def main(argv=None):
 
     runs = [run_of(cell, runner, seed) for i, seed in enumerate(seeds)  # seed-major: an interrupted suite leaves
             for cell in cells for runner in runners_of(cell, args.peers, i)]  # whole seeds; runners interleaved
+    runs = [r for r in runs if args.runners is None or r.runner in args.runners]
     runs = [r for r in runs if (r.cell.name, implementation(r.cell, r.runner), r.seed, r.frames) not in done]
     for r in runs:  # each run saves into its own directory as it goes; --resume continues a run killed halfway
         if not args.resume:
@@ -848,7 +871,7 @@ def main(argv=None):
         args.markdown.write_text(table + "\n")
     if args.update_doc and not failures:
         update_doc(args.update_doc, args.suite, table)
-    plot(results, args.plots or out_json.parent / f"{args.suite}_curves")
+    plot(results, args.plots or scratch / f"{args.suite}_curves")
     print(f"\nresults: {out_json}")
     if failures:
         raise SystemExit(f"{len(failures)} run(s) failed (rerun with --resume to fill them in):\n" +
