@@ -493,3 +493,39 @@ def test_a_queued_suite_runs_and_resumes(tmp_path):
     stdout, again = harness(tmp_path, *args, "--seeds", "0", "1", "2", "--resume")
     assert "queue: 1 runs" in stdout and sorted(r["seed"] for r in again) == [0, 1, 2]
     assert again[:2] == results  # kept as saved
+
+
+def test_the_mujoco_suites_records_are_committed_in_docs_and_its_saves_stay_under_runs(tmp_path, monkeypatch):
+    """``--suite mujoco`` keeps its finished runs in docs/results/mujoco.json (committed as they finish) and each
+    run's saves and the curves under runs/: nothing but the records goes into docs/, and a committed JSON is not
+    overwritten without --resume. ``--runners sb3`` runs the peer's side only."""
+    from dataclasses import asdict
+
+    from benchmarks import run
+
+    monkeypatch.setattr(run, "ROOT", tmp_path)
+    monkeypatch.setattr(run, "RESULTS", tmp_path / "docs" / "results")
+    started = []
+
+    def fake_start(cell, runner, frames, seed, *, cpu, run_dir, save_every, **popen):
+        started.append((cell.name, runner, seed, run_dir))
+        (run_dir / "checkpoint.pt").parent.mkdir(parents=True, exist_ok=True)
+        (run_dir / "checkpoint.pt").write_bytes(b"save")
+        result = json.dumps(asdict(run.Result(cell.name, run.implementation(cell, runner), "fake", seed, frames,
+                                              1.0, 1.0, 1.0, None, None, 5.0, 0.0, 1.0, curve=[(frames, 5.0, 1.0)])))
+        return subprocess.Popen([sys.executable, "-c", f"print({'RESULT ' + result!r})"], text=True, **popen)
+
+    monkeypatch.setattr(run, "_start", fake_start)
+    args = ["--suite", "mujoco", "--cells", "trpo/Hopper-v5", "--seeds", "0", "--runners", "sb3"]
+    run.main(args)
+    records = json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())
+    assert [(r["cell"], r["seed"]) for r in records] == [("trpo/Hopper-v5", 0)]
+    assert [(name, runner) for name, runner, _, _ in started] == [("trpo/Hopper-v5", "sb3")]
+    assert started[0][3].is_relative_to(tmp_path / "runs" / "benchmarks" / "mujoco_runs")
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in (tmp_path / "docs").rglob("*") if p.is_file()) \
+        == ["docs/results/mujoco.json"]
+    with pytest.raises(SystemExit, match="holds 1 finished runs.*--resume"):
+        run.main(args)
+    run.main(args[:-2] + ["--resume"])  # both sides now: ours runs, the peer's record is kept
+    assert [runner for _, runner, _, _ in started] == ["sb3", "pg_torchrl"]
+    assert len(json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())) == 2
