@@ -584,6 +584,22 @@ def _save(path: Path, results: list[Result]) -> None:
     atomic_write(path, lambda f: f.write(json.dumps([asdict(x) for x in results], indent=1).encode()))
 
 
+def _commit(path: Path, added: list, runs: int) -> None:
+    """``git commit`` the records file ``path`` alone, naming the ``(run, result)`` pairs just added
+    (``--commit``); a failure (not a repository, a lock) is printed and the suite goes on: the records are in
+    the file either way."""
+    if not added:
+        return
+    message = f"{path.name}: " + "; ".join(f"{run.cell.name} {r.implementation} seed {run.seed}, final "
+                                           f"{r.final_mean:.1f}" for run, r in added) + f" ({runs} runs)"
+    git = ["git", "-C", str(path.parent)]
+    done = subprocess.run(git + ["add", "--", path.name], capture_output=True, text=True)
+    if done.returncode == 0:
+        done = subprocess.run(git + ["commit", "-q", "-m", message, "--", path.name], capture_output=True, text=True)
+    if done.returncode != 0:
+        print(f"--commit: could not commit {path}: {(done.stderr or done.stdout).strip()}", file=sys.stderr, flush=True)
+
+
 def _fmt(x, spec="{:.0f}"):
     return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else spec.format(x)
 
@@ -751,6 +767,8 @@ def main(argv=None):
                         "--suite mujoco: docs/results/mujoco.json, committed as its runs finish)")
     parser.add_argument("--runs-dir", type=Path, help="the runs' own directories, their saves (default: "
                         "SUITE_runs/ beside the JSON; runs/benchmarks/ for a JSON under docs/)")
+    parser.add_argument("--commit", action="store_true", help="git commit the JSON (alone) after every finished "
+                        "run: the records of a suite longer than the machine's life (docs/results/mujoco.json)")
     parser.add_argument("--runners", nargs="+", choices=["pg_torchrl", "sb3", "torchrl_native"],
                         help="run only these sides of each cell (sb3: SB3 or sb3-contrib), e.g. a peer's seeds")
     parser.add_argument("--markdown", type=Path)
@@ -850,19 +868,24 @@ def main(argv=None):
             for run, r in queue:
                 finished(run, r)
                 _save(out_json, results)
+                if args.commit and not isinstance(r, RuntimeError):
+                    _commit(out_json, [(run, r)], len(results))
     else:  # paired: the runs of one (cell, seed) together, side by side with --jobs 2, then the next
         groups = list(dict.fromkeys((r.seed, r.cell.name) for r in runs))
         for seed, name in groups:
-            group = [r for r in runs if (r.seed, r.cell.name) == (seed, name)]
+            group, added = [r for r in runs if (r.seed, r.cell.name) == (seed, name)], []
             cell = group[0].cell
             for run, r in zip(group, _spawn_side_by_side(cell, [r.runner for r in group], group[0].frames, seed,
                                                          jobs=args.jobs, run_dirs=[r.run_dir for r in group],
                                                          save_every=args.save_every)):
                 finished(run, r)
+                added += [] if isinstance(r, RuntimeError) else [(run, r)]
             if args.jobs > 1 and len(group) > 1:
                 cores = ", ".join(map(str, _cpus(args.jobs)))
                 print(f"  {cell.name} seed {seed}: {len(group)} runs side by side (cores {cores})", flush=True)
             _save(out_json, results)
+            if args.commit:
+                _commit(out_json, added, len(results))
     table = markdown(results, args.suite) + "\n\n" + ratios(results, args.suite)
     if args.suite == "speed" and not args.cells:
         table += "\n\n" + floors(args.rounds_floors)

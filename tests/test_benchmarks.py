@@ -529,3 +529,35 @@ def test_the_mujoco_suites_records_are_committed_in_docs_and_its_saves_stay_unde
     run.main(args[:-2] + ["--resume"])  # both sides now: ours runs, the peer's record is kept
     assert [runner for _, runner, _, _ in started] == ["sb3", "pg_torchrl"]
     assert len(json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())) == 2
+
+
+def test_commit_commits_the_records_alone_after_every_run(tmp_path, monkeypatch, capsys):
+    """``--commit``: each finished run's record is committed at once (the JSON alone, whatever else is staged),
+    the message naming the run; outside a repository the suite goes on and says why."""
+    from dataclasses import asdict
+
+    from benchmarks import run
+
+    monkeypatch.setattr(run, "ROOT", tmp_path)
+    monkeypatch.setattr(run, "RESULTS", tmp_path / "docs" / "results")
+
+    def fake_start(cell, runner, frames, seed, *, cpu, run_dir, save_every, **popen):
+        result = json.dumps(asdict(run.Result(cell.name, run.implementation(cell, runner), "fake", seed, frames,
+                                              1.0, 1.0, 1.0, None, None, 5.0 + seed, 0.0, 1.0)))
+        return subprocess.Popen([sys.executable, "-c", f"print({'RESULT ' + result!r})"], text=True, **popen)
+
+    monkeypatch.setattr(run, "_start", fake_start)
+    args = ["--suite", "mujoco", "--cells", "trpo/Hopper-v5", "--runners", "pg_torchrl", "--commit", "--seeds"]
+    run.main(args + ["0", "1"])  # not a repository: the records are written all the same
+    assert len(json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())) == 2
+    assert capsys.readouterr().err.count("--commit: could not commit") == 2
+    git = ["git", "-C", str(tmp_path)]
+    for cmd in (["init", "-q"], ["config", "user.email", "t@t"], ["config", "user.name", "t"]):
+        subprocess.run(git + cmd, check=True)
+    (tmp_path / "other.txt").write_text("staged, not committed\n")
+    subprocess.run(git + ["add", "other.txt"], check=True)
+    run.main(args + ["0", "1", "2", "--resume"])
+    log = subprocess.run(git + ["log", "--format=%s", "--name-only"], capture_output=True, text=True).stdout
+    assert log.splitlines()[0] == "mujoco.json: trpo/Hopper-v5 pg_torchrl seed 2, final 7.0 (3 runs)"
+    assert "other.txt" not in log and "docs/results/mujoco.json" in log
+    assert subprocess.run(git + ["diff", "--quiet", "HEAD", "--", "docs/results/mujoco.json"]).returncode == 0
