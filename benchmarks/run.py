@@ -8,15 +8,18 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
     python -m benchmarks.run --suite speed            # training frames/s at RL Zoo's settings, every CartPole cell and
                                                       # the nine MuJoCo cells, 2 rounds, with the collector and
                                                       # minibatch floors; rewrites docs/benchmarks.md's speed table
-    python -m benchmarks.run --suite mujoco --jobs 2  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5; the mujoco
-                                                      # extra), 3 seeds, RL Zoo's 1M budgets; queued two at a time, one
-                                                      # core each; each run saves every 100k steps and --resume
-                                                      # continues it (the A2C cells: --cells a2c/Hopper-v5 ...)
+    python -m benchmarks.run --suite mujoco --jobs 2 --commit  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5;
+                                                      # the mujoco extra), 3 seeds, RL Zoo's 1M budgets; queued two at
+                                                      # a time, one core each; each run saves every 100k steps and
+                                                      # --resume continues it; the records go to
+                                                      # docs/results/mujoco.json, committed as each run finishes
+                                                      # (the A2C cells: --cells a2c/Hopper-v5 ...)
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
 episodes, every ``eval_every`` steps; evaluation time excluded), final evaluation mean ± std, peak RSS, and the
-evaluation curve. Results go to ``--json`` (default ``runs/benchmarks/<suite>.json``), a markdown table to
+evaluation curve. Results go to ``--json`` (default ``runs/benchmarks/<suite>.json``; ``--suite mujoco``:
+``docs/results/mujoco.json``, the saves under ``runs/``), a markdown table to
 stdout and ``--markdown`` (RL Zoo's format: mean ± std of the final evaluation, steps; with the ratios to the
 peers), into the suite's block of ``--update-doc`` (``docs/benchmarks.md``), and learning
 curves with the seed spread to ``--plots``.
