@@ -8,12 +8,12 @@ a pipeline of it exists) per (algorithm, env) cell, several seeds, peers interle
     python -m benchmarks.run --suite speed            # training frames/s at RL Zoo's settings, every CartPole cell and
                                                       # the nine MuJoCo cells, 2 rounds, with the collector and
                                                       # minibatch floors; rewrites docs/benchmarks.md's speed table
-    python -m benchmarks.run --suite mujoco --jobs 2 --commit  # PPO, TRPO × Hopper, HalfCheetah, Walker2d (-v5;
-                                                      # the mujoco extra), 3 seeds, RL Zoo's 1M budgets; queued two at
-                                                      # a time, one core each; each run saves every 100k steps and
-                                                      # --resume continues it; the records go to
-                                                      # docs/results/mujoco.json, committed as each run finishes
-                                                      # (the A2C cells: --cells a2c/Hopper-v5 ...)
+    python -m benchmarks.run --suite mujoco --jobs 2 --commit --resume  # PPO, TRPO × Hopper, HalfCheetah,
+                                                      # Walker2d (-v5; the mujoco extra), 3 seeds, RL Zoo's 1M budgets;
+                                                      # queued two at a time, one core each; each run saves every 100k
+                                                      # steps and --resume continues it; the records go to
+                                                      # docs/results/mujoco.json (the runs it lacks are run), each
+                                                      # committed as it finishes (the A2C cells: --cells a2c/Hopper-v5)
 
 Each run is its own subprocess (its peak memory is its own). Per run: training frames/s (collection and
 update separately), env steps and training seconds to the cell's threshold (deterministic evaluation, 10
