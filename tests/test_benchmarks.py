@@ -531,7 +531,8 @@ def test_the_mujoco_suites_records_are_committed_in_docs_and_its_saves_stay_unde
     assert len(json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())) == 2
 
 
-def test_commit_commits_the_records_alone_after_every_run(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("schedule", ["queue", "paired"])
+def test_commit_commits_the_records_alone_after_every_run(tmp_path, monkeypatch, capsys, schedule):
     """``--commit``: each finished run's record is committed at once (the JSON alone, whatever else is staged),
     the message naming the run; outside a repository the suite goes on and says why."""
     from dataclasses import asdict
@@ -547,7 +548,8 @@ def test_commit_commits_the_records_alone_after_every_run(tmp_path, monkeypatch,
         return subprocess.Popen([sys.executable, "-c", f"print({'RESULT ' + result!r})"], text=True, **popen)
 
     monkeypatch.setattr(run, "_start", fake_start)
-    args = ["--suite", "mujoco", "--cells", "trpo/Hopper-v5", "--runners", "pg_torchrl", "--commit", "--seeds"]
+    args = ["--suite", "mujoco", "--cells", "trpo/Hopper-v5", "--runners", "pg_torchrl", "--commit",
+            "--schedule", schedule, "--seeds"]
     run.main(args + ["0", "1"])  # not a repository: the records are written all the same
     assert len(json.loads((tmp_path / "docs" / "results" / "mujoco.json").read_text())) == 2
     assert capsys.readouterr().err.count("--commit: could not commit") == 2
