@@ -4,8 +4,9 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
-# Left different (small): our obs statistics count every step's observation, the terminal one included,
-# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
+# VecNormalize counts the observations the policy acts on (each reset one, no terminal one) ->
+# env.obs_norm_counts: policy (pg_torchrl/envs/obs_norm.py). Left different (small): the statistics are
+# computed from float32 copies of MuJoCo's float64.
 # RL Zoo's MuJoCo A2C entries set only normalize and n_timesteps 1e6; the rest is SB3's A2C defaults:
 # n_envs 1 (RL Zoo's default), n_steps 5 -> collector.frames_per_batch 5 and the n-step estimator with
 # n 5 over rollout windows (gae_lambda 1.0 over a 5-step rollout is exactly that); gamma 0.99;
@@ -20,6 +21,7 @@ env:
   id: Walker2d-v5
   num_envs: 1
   running_obs_norm: true
+  obs_norm_counts: policy
   normalize_reward: true
 collector:
   frames_per_batch: 5

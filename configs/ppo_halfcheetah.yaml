@@ -4,8 +4,9 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
-# Left different (small): our obs statistics count every step's observation, the terminal one included,
-# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
+# VecNormalize counts the observations the policy acts on (each reset one, no terminal one) ->
+# env.obs_norm_counts: policy (pg_torchrl/envs/obs_norm.py). Left different (small): the statistics are
+# computed from float32 copies of MuJoCo's float64.
 # RL Zoo -> ours: n_envs 1, n_steps 512 -> collector.frames_per_batch 512; batch_size 64 ->
 # optim.num_minibatches 8; n_epochs 20 -> optim.epochs; gamma 0.98; gae_lambda 0.92 -> estimator.lmbda;
 # learning_rate 2.0633e-5 (constant) -> optim.lr and optim.critic_lr (SB3: one Adam, eps 1e-5, over both
@@ -22,6 +23,7 @@ env:
   id: HalfCheetah-v5
   num_envs: 1
   running_obs_norm: true
+  obs_norm_counts: policy
   normalize_reward: true
 collector:
   frames_per_batch: 512

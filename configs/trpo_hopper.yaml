@@ -4,8 +4,9 @@
 # normalization with the algorithm's γ, clip 10) -> env.running_obs_norm + env.normalize_reward.
 # SB3's default policy for a Box: a Normal with state-independent log-std, the action clipped to the box
 # before the env, the unclipped sample's log-prob trained -> model.continuous_distribution: normal_clipped.
-# Left different (small): our obs statistics count every step's observation, the terminal one included,
-# and not the reset one (SB3: the reverse; pg_torchrl/obs_norm.py), from float32 copies of MuJoCo's float64.
+# VecNormalize counts the observations the policy acts on (each reset one, no terminal one) ->
+# env.obs_norm_counts: policy (pg_torchrl/envs/obs_norm.py). Left different (small): the statistics are
+# computed from float32 copies of MuJoCo's float64.
 # RL Zoo's MuJoCo TRPO entries inherit its pybullet defaults: n_envs 2, n_steps 1024 ->
 # collector.frames_per_batch 2048; gamma 0.99; gae_lambda 0.95; cg_max_steps 25 -> trpo.cg_iterations;
 # sub_sampling_factor 1 -> trpo.fisher_subsample; target_kl 0.01 (sb3-contrib default) -> trpo.max_kl 0.03 and
@@ -26,6 +27,7 @@ env:
   id: Hopper-v5
   num_envs: 2
   running_obs_norm: true
+  obs_norm_counts: policy
   normalize_reward: true
 collector:
   frames_per_batch: 2048

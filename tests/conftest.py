@@ -78,17 +78,17 @@ def install_hint(module: str, name: str) -> str:
     return f"needs {module}: pip install -c constraints.txt -e '.[{name}]'"
 
 
-def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, stop_after: int = 1):
+def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, stop_after: int = 1, env=None):
     """``config`` trained to the end in ``tmp_path/whole``, and again in ``tmp_path/cut`` stopped by a SIGTERM
     in the update of batch ``stop_after`` (0-based); returns ``(whole, resumed)``, the second loaded from the
-    cut run's checkpoint and not trained yet."""
+    cut run's checkpoint and not trained yet. ``env``: the Trainer's own env factory (with ``env.id=null``)."""
     from pg_torchrl.app.config import load_config
     from pg_torchrl.app.trainer import Trainer, TrainingInterrupted, trainer_from_checkpoint
 
     common = [*overrides, f"logger.run_dir={tmp_path}"]
-    whole = Trainer(load_config(config, [*common, "logger.name=whole"]))
+    whole = Trainer(load_config(config, [*common, "logger.name=whole"]), env=env)
     whole.train()
-    cut = Trainer(load_config(config, [*common, "logger.name=cut"]))
+    cut = Trainer(load_config(config, [*common, "logger.name=cut"]), env=env)
     original = cut.update.step
 
     def stop(batch, index):
@@ -99,7 +99,7 @@ def whole_and_resumed(config: Path, overrides: list[str], tmp_path: Path, *, sto
     cut.update.step = stop
     with pytest.raises(TrainingInterrupted):
         cut.train()
-    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True)
+    resumed, _ = trainer_from_checkpoint(tmp_path / "cut" / "checkpoint.pt", resume=True, env=env)
     return whole, resumed
 
 

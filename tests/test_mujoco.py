@@ -61,11 +61,12 @@ def test_make_env_steps_as_gymnasium_does(env_id):
 def test_every_mujoco_config_trains_a_few_hundred_steps(algorithm, env_id, tmp_path):
     cfg = load_config(CONFIGS / f"{algorithm}_{ENVS[env_id]}.yaml",
                       [*TINY[algorithm], *ONE_EPISODE, f"logger.run_dir={tmp_path}", "logger.name=run"])
-    assert cfg.env.running_obs_norm and cfg.env.normalize_reward
+    assert cfg.env.running_obs_norm and cfg.env.normalize_reward and cfg.env.obs_norm_counts == "policy"  # SB3's
     trainer = Trainer(cfg)
     summary = trainer.train()
     assert summary["frames"] == cfg.collector.total_frames and np.isfinite(summary["eval_return"])
-    assert float(trainer.parts.obs_norm.count) == pytest.approx(cfg.collector.total_frames + 1e-4)
+    # every observation the policy acted on, and the one after the last step
+    assert float(trainer.parts.obs_norm.count) == pytest.approx(cfg.collector.total_frames + cfg.env.num_envs + 1e-4)
     assert all(torch.isfinite(p).all() for p in trainer.actor.parameters())
 
 

@@ -9,7 +9,9 @@ from tensordict import TensorDict
 
 from conftest import CONFIGS, RESUMABLE, install_hint, run_config, same_logs, same_run, whole_and_resumed
 from pg_torchrl.app.config import ConfigError, check_resume, load_config
+from pg_torchrl.envs import VectorGymEnv
 from pg_torchrl.envs.obs_norm import RunningObsNorm
+from pg_torchrl.envs.vector import make_vector_env
 from pg_torchrl.app.trainer import Trainer, trainer_from_checkpoint
 
 B, T, D = 3, 40, 4
@@ -78,6 +80,89 @@ def test_equals_sb3_vecnormalize_on_the_same_stream():
     assert float(ours_norm.count) == pytest.approx(venv.obs_rms.count, rel=1e-12)
 
 
+def _episodic_vector(obs, period):
+    """A SyncVectorEnv (autoreset off) of ``obs.shape[1]`` scripted envs: env i's k-th reset-or-step call returns
+    ``obs[k, i]`` and terminates every ``period + i`` calls, so both libraries see one stream, resets included."""
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+    class Episodic(gym.Env):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (D,), dtype=np.float32)
+        action_space = gym.spaces.Discrete(2)
+
+        def __init__(self, i):
+            self.i, self.k = i, -1
+
+        def reset(self, *, seed=None, options=None):
+            self.k += 1
+            return obs[self.k, self.i], {}
+
+        def step(self, action):
+            self.k += 1
+            return obs[self.k, self.i], 0.0, self.k % (period + self.i) == 0, False, {}
+
+    fns = [lambda i=i: Episodic(i) for i in range(obs.shape[1])]
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED), fns
+
+
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "transform"])
+@pytest.mark.parametrize("envs", [1, 3])
+def test_counts_policy_is_sb3s_rule_over_episodes(fused, envs):
+    """``counts="policy"`` counts what SB3's VecNormalize counts (each reset observation, no terminal one) over
+    episodes of 4–8 steps: the same count and statistics; with one env the same normalized observations too
+    (with several, SB3 merges a step's rows and the reset ones in one update: see the module docstring)."""
+    pytest.importorskip("stable_baselines3", reason=install_hint("stable_baselines3", "bench"))
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from torchrl.envs import TransformedEnv
+
+    steps = 60
+    obs = np.random.default_rng(3).normal([5.0, -3.0, 0.0, 100.0], [0.5, 2.0, 10.0, 30.0],
+                                          size=(2 * steps + 2, envs, D)).astype(np.float32)
+    vec, fns = _episodic_vector(obs, period=4)
+    venv = VecNormalize(DummyVecEnv(fns), norm_obs=True, norm_reward=False)
+    theirs = [venv.reset()] + [venv.step(np.zeros(envs, dtype=np.int64))[0] for _ in range(steps - 1)]
+    norm = RunningObsNorm((D,), counts="policy")
+    env = VectorGymEnv(vec, transforms=[norm]) if fused else TransformedEnv(VectorGymEnv(vec), norm)
+    rollout = env.rollout(steps, break_when_any_done=False)
+    ours = rollout["observation"].transpose(0, 1).numpy()
+    assert ours.shape == (steps, envs, D) and rollout["next", "done"].sum() >= 7 * envs  # episodes ended, restarted
+    venv.step(np.zeros(envs, dtype=np.int64))  # SB3's step `steps` counts what our rollout's last reset did
+    assert float(norm.count) == pytest.approx(venv.obs_rms.count, rel=1e-12)
+    np.testing.assert_allclose(norm.mean.numpy(), venv.obs_rms.mean, rtol=1e-6, atol=1e-6)  # SB3: float32 moments
+    np.testing.assert_allclose(norm.var.numpy(), venv.obs_rms.var, rtol=1e-5)
+    if envs == 1:
+        np.testing.assert_allclose(ours, np.stack(theirs), rtol=1e-5, atol=1e-5)
+
+
+def test_counts_policy_skips_the_restored_reset_on_the_transform_path():
+    """Over a VectorGymEnv restored from its run state, the transform's first reset counts no row after
+    ``skip_next_reset_count``: the statistics continue as the uninterrupted env's."""
+    from torchrl.envs import TransformedEnv
+
+    def make():
+        norm = RunningObsNorm((3,), counts="policy")
+        return TransformedEnv(VectorGymEnv(make_vector_env("Pendulum-v1", 2)), norm), norm
+
+    def run(env, td, n):
+        for _ in range(n):  # Pendulum ends its episodes at 200 steps: resets inside both stretches
+            td.set("action", torch.full((2, 1), 0.5))
+            _, td = env.step_and_maybe_reset(td)
+        return td
+
+    env, norm = make()
+    env.set_seed(0)
+    td = run(env, env.reset(), 150)
+    state, stats = env.base_env.run_state(), {k: v.clone() for k, v in norm.state_dict().items()}
+    run(env, td, 150)
+    again, norm2 = make()
+    norm2.load_state_dict(stats)
+    again.base_env.set_run_state(state)
+    norm2.skip_next_reset_count()
+    run(again, again.reset(), 150)
+    assert float(norm2.count) == float(norm.count) == pytest.approx(2 * 301 + 1e-4)  # each row the policy acts on
+    assert torch.equal(norm2.mean, norm.mean) and torch.equal(norm2.var, norm.var)
+
+
 def test_the_frozen_twin_reads_the_same_statistics_and_never_updates_them():
     obs = stream(2)
     norm = RunningObsNorm((D,))
@@ -98,6 +183,15 @@ def test_config_keys():
     new = load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false"])
     with pytest.raises(ConfigError, match=r"resume cannot change env\.running_obs_norm \(True in the checkpoint"):
         check_resume(saved, new, 0)
+    with pytest.raises(ConfigError, match=r"env\.obs_norm_counts='policy': expected 'step' unless env\.running_obs"):
+        load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.obs_norm_counts=policy"])
+    with pytest.raises(ConfigError, match=r"env\.obs_norm_counts='reset': expected one of \('step', 'policy'\)"):
+        load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.running_obs_norm=true",
+                                                   "env.obs_norm_counts=reset"])
+    policy = load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.running_obs_norm=true",
+                                                         "env.obs_norm_counts=policy"])
+    with pytest.raises(ConfigError, match=r"resume cannot change env\.obs_norm_counts \('step' in the checkpoint"):
+        check_resume(saved, policy, 0)
 
 
 def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
@@ -114,11 +208,22 @@ def test_training_env_updates_evaluation_reads_them_frozen(tmp_path):
     torch.testing.assert_close(again.parts.eval_obs_norm.mean, trainer.parts.obs_norm.mean, rtol=0, atol=0)
 
 
-def test_resume_is_exact_with_running_observation_normalization(tmp_path):
+def _own_pendulum(num_envs, seed):
+    return VectorGymEnv(make_vector_env("Pendulum-v1", num_envs))  # the trainer wraps it with the transforms
+
+
+@pytest.mark.parametrize("counts,own", [("step", False), ("policy", False), ("policy", True)],
+                         ids=["step", "policy", "policy-transform"])
+def test_resume_is_exact_with_running_observation_normalization(tmp_path, counts, own):
+    """Also with the normalization as a TorchRL transform over an own VectorGymEnv (``own``): the restored
+    env's first reset is not counted there either (the checkpoint's ``skip_next_reset_count``)."""
     common = ["env.normalize_obs=false", "env.running_obs_norm=true", "env.normalize_reward=true",
+              f"env.obs_norm_counts={counts}", *(["env.id=null"] if own else []),
               "collector.frames_per_batch=1024", "collector.total_frames=4096", "optim.num_minibatches=8",
               "optim.epochs=2", *RESUMABLE]
-    whole, resumed = whole_and_resumed(CONFIGS / "ppo_pendulum.yaml", common, tmp_path)
+    whole, resumed = whole_and_resumed(CONFIGS / "ppo_pendulum.yaml", common, tmp_path,
+                                       env=_own_pendulum if own else None)
+    assert (resumed.parts.obs_norm in resumed.vector_env.transforms) is not own  # fused, or a TorchRL transform
     assert 0 < float(resumed.parts.obs_norm.count) < 4096
     resumed.train()
     same_run(whole.state_dict(), resumed.state_dict())

@@ -61,7 +61,7 @@ def build_parts(cfg, *, env: EnvFactory | None = None, actor=None, critic=None) 
             obs_norm = fit_obs_norm(probe)
             probe.close()
     if e.running_obs_norm:  # updated by the training env's steps; evaluation reads the same, frozen
-        obs_norm = RunningObsNorm(_obs_shape(e.id, kwargs, base))
+        obs_norm = RunningObsNorm(_obs_shape(e.id, kwargs, base), counts=e.obs_norm_counts)
     shaping = None
     if e.shaping != "none":  # the training reward only; evaluation reports the true return
         shaping = PotentialShaping(make_potential(e.shaping, e.shaping_scale), gamma=cfg.estimator.gamma)

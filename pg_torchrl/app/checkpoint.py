@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from pg_torchrl.app._io import atomic_write
+from pg_torchrl.envs.obs_norm import RunningObsNorm
 
 __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint"]
 
@@ -163,6 +164,8 @@ def restore_run(trainer, state: dict, *, weights_only: bool = False) -> None:
     GlobalRNGState().load_state_dict(state["rng"])
     if state.get("env") is not None and t.vector_env is not None:
         t.vector_env.set_run_state(state["env"])  # the collector's first reset continues the envs
+        if isinstance(parts.obs_norm, RunningObsNorm):  # that reset counts no observation (obs_norm.py)
+            parts.obs_norm.skip_next_reset_count()
         t.env_restored = True
     elif t.frames and t.in_process and t.vector_env is None:
         print(f"notice: the env ({type(parts.env).__name__}) has no saved state: its envs restart from the "

@@ -31,13 +31,15 @@ def require(cond: bool, key: str, value: Any, expected: str) -> None:
 def _library_choices() -> dict[str, tuple]:
     """The library's allowed values, by config key (imported here, after the schema check)."""
     from pg_torchrl.envs import BACKENDS, POTENTIALS
+    from pg_torchrl.envs.obs_norm import COUNTS
     from pg_torchrl.models import ACTIVATIONS, CONTINUOUS_DISTRIBUTIONS, EXPLORATIONS
     from pg_torchrl.objectives.functional import CRITIC_LOSSES
     from pg_torchrl.value.functional import WINDOWS
 
     return {"model.activation": tuple(ACTIVATIONS), "model.continuous_distribution": CONTINUOUS_DISTRIBUTIONS,
             "model.exploration": EXPLORATIONS, "estimator.windows": WINDOWS, "env.backend": BACKENDS,
-            "env.shaping": ("none", *POTENTIALS), "loss.loss_critic_type": (None, *CRITIC_LOSSES)}
+            "env.shaping": ("none", *POTENTIALS),
+            "env.obs_norm_counts": COUNTS, "loss.loss_critic_type": (None, *CRITIC_LOSSES)}
 
 
 def _get(cfg, key: str):
@@ -90,6 +92,8 @@ def validate(cfg) -> None:
             e.shaping, "'none' unless env.id is a MountainCar (the potentials read its (position, velocity))")
     require(not (e.normalize_obs and e.running_obs_norm), "env.running_obs_norm", e.running_obs_norm,
             "false when env.normalize_obs is true (choose one observation normalization)")
+    require(e.obs_norm_counts == "step" or e.running_obs_norm, "env.obs_norm_counts", e.obs_norm_counts,
+            "'step' unless env.running_obs_norm is true (it says which observations that counts)")
     if cfg.eval.record_every:
         require(cfg.eval.interval > 0, "eval.record_every", cfg.eval.record_every,
                 "0 with eval.interval=0 (it records every K-th of the evaluations made every eval.interval iterations)")

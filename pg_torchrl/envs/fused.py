@@ -125,7 +125,7 @@ class _Shaping:
             phi_next = phi_next.masked_fill(torch.from_numpy(s.terminated).reshape(phi_next.shape), 0.0)
         s.reward = s.reward + (t.gamma * phi_next - phi).numpy().astype(np.float32).reshape(s.reward.shape)
 
-    def reset(self, obs: np.ndarray) -> np.ndarray:
+    def reset(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
         return obs
 
 
@@ -181,7 +181,7 @@ class _RewardNorm(_Views):
         s.reward = np.array([min(max(scaled, -t.clip), t.clip)], dtype=np.float32)
         returns[0] = 0.0 if s.done[0] else ret  # eq. (4)
 
-    def reset(self, obs: np.ndarray) -> np.ndarray:
+    def reset(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
         return obs
 
 
@@ -194,15 +194,26 @@ class _RunningObsNorm(_Views):
         return _clip(np.divide(out, np.sqrt(var + t.epsilon), out=out), t.clip).astype(np.float32)
 
     def step(self, s: StepArrays) -> None:
+        t = self.t
         mean, var, count = self.views()
         x = s.obs.astype(np.float64)  # one float64 copy for the statistics and eq. (3)
-        if self.t.update_stats:  # eqs. (1)–(2)
-            update_moments_np_(mean, var, count, x.reshape(-1, *mean.shape))
+        if t.update_stats:  # eqs. (1)–(2): "step" every row, "policy" the rows whose episode goes on
+            rows = x.reshape(-1, *mean.shape)
+            if t.counts == "policy" and s.done.any():
+                rows = rows[~s.done]
+            if rows.shape[0]:
+                update_moments_np_(mean, var, count, rows)
         s.obs = self._normalize(x, mean, var)
 
-    def reset(self, obs: np.ndarray) -> np.ndarray:
-        mean, var, _ = self.views()
-        return self._normalize(obs.astype(np.float64), mean, var)  # normalized, not counted
+    def reset(self, obs: np.ndarray, fresh: np.ndarray) -> np.ndarray:
+        """``fresh``: the rows that start an episode (none when a saved run state was restored)."""
+        t = self.t
+        mean, var, count = self.views()
+        x = obs.astype(np.float64)
+        if t.update_stats and t.counts == "policy" and not t.skip_reset_count and fresh.any():
+            update_moments_np_(mean, var, count, x.reshape(-1, *mean.shape)[fresh])  # the reset rows counted
+        t.skip_reset_count = False
+        return self._normalize(x, mean, var)  # "step": normalized, not counted
 
 
 class _FixedObsNorm:
@@ -210,10 +221,10 @@ class _FixedObsNorm:
         self.t = t
 
     def step(self, s: StepArrays) -> None:
-        s.obs = self.reset(s.obs)
+        s.obs = self.reset(s.obs, None)
 
-    def reset(self, obs: np.ndarray) -> np.ndarray:  # TorchRL's own affine map, on a zero-copy view
-        return self.t._apply_transform(torch.from_numpy(obs)).numpy()
+    def reset(self, obs: np.ndarray, fresh: np.ndarray | None) -> np.ndarray:  # TorchRL's own affine map,
+        return self.t._apply_transform(torch.from_numpy(obs)).numpy()  # on a zero-copy view
 
 
 _TWINS = {PotentialShaping: _Shaping, RewardNormalization: _RewardNorm, RunningObsNorm: _RunningObsNorm,
@@ -234,7 +245,8 @@ def can_fuse(transform: Transform) -> bool:
 
 
 def numpy_step(transform: Transform):
-    """The numpy twin of ``transform`` (``step(StepArrays)`` in place, ``reset(obs) -> obs``)."""
+    """The numpy twin of ``transform`` (``step(StepArrays)`` in place, ``reset(obs, fresh) -> obs``; ``fresh``:
+    bool ``[n]``, the rows that start an episode)."""
     if not can_fuse(transform):
         raise ValueError(f"{type(transform).__name__} has no numpy twin (the fusable ones: "
                          f"{sorted(k.__name__ for k in _TWINS)} on their default keys)")

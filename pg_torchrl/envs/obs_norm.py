@@ -9,11 +9,21 @@ mean 0 and variance 1), and it hands the policy and the critic
     (2) σ² ← (σ²·N + s²·n + δ²·N·n/(N+n)) / (N+n),   N ← N + n
     (3) õ = clip((o − μ) / √(σ² + ε), −c, c)                  (ε = 1e-8, c = 10: SB3's defaults)
 
-Eqs. (1)–(2) run on the training env's steps only (``update=True``), before eq. (3) normalizes them; a reset
-observation is normalized but not counted. That differs from SB3 in two small ways: SB3 counts the first
-observation after each reset and not the terminal one; here the terminal observation of an episode is
-counted and the reset one is not. (Counting in ``_step`` only keeps exact resume exact: the resumed run's
-first reset returns the saved observation, which the uninterrupted run never counted twice.)
+Eqs. (1)–(2) run in the training env only (``update=True``), before eq. (3) normalizes what they counted.
+Which observations they count is ``counts``:
+
+- ``"step"`` (the default): every observation a step returns, each episode's terminal one included; a reset
+  observation is normalized but not counted.
+- ``"policy"``: every observation the policy acts on, SB3's ``VecNormalize`` rule: each episode's first one
+  (counted at its reset: the rows of the reset mask) and the later ones but not its terminal one (a done
+  row of a step is not counted).
+
+With one env both rules merge the same rows one at a time, in the same order, as SB3 does with ``"policy"``;
+with several SB3 merges a step's rows and the done envs' reset rows in one update, here in two (the step's,
+then the reset's), so its float64 sums differ in rounding. A resumed run never counts an observation twice: the
+first reset of a restored env returns the saved observation, which was counted where it first came
+(:class:`~pg_torchrl.envs.VectorGymEnv` counts no row at that reset; over another env
+:meth:`RunningObsNorm.skip_next_reset_count` does it, which the trainer calls when it restores the envs).
 
 The evaluation env gets :meth:`RunningObsNorm.frozen`: a second transform over the *same* statistics
 tensors that never updates them — at every evaluation it normalizes with the training statistics of that
@@ -28,10 +38,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from pg_torchrl._checks import check_number
+from pg_torchrl._checks import check_choice, check_number
 from pg_torchrl.envs.running_stats import update_moments_
 
-__all__ = ["RunningObsNorm"]
+__all__ = ["RunningObsNorm", "COUNTS"]
+
+COUNTS = ("step", "policy")  # which observations eqs. (1)–(2) count (the module docstring)
 
 
 class RunningObsNorm(Transform):
@@ -43,14 +55,20 @@ class RunningObsNorm(Transform):
         epsilon: ``ε`` (default 1e-8, SB3's).
         update: whether steps update the statistics (the training env: True; see :meth:`frozen`).
         in_keys: the observation keys normalized (default ``["observation"]``).
+        counts: which observations update the statistics: ``"step"`` (default) or ``"policy"`` (SB3's rule;
+            the module docstring).
+        done_key: the step's done flag (``counts="policy"`` leaves its rows out).
     """
 
     def __init__(self, shape, *, clip: float = 10.0, epsilon: float = 1e-8, update: bool = True,
-                 in_keys=("observation",)):
+                 in_keys=("observation",), counts: str = "step", done_key="done"):
         super().__init__(in_keys=list(in_keys), out_keys=list(in_keys))
         check_number("clip", clip, low=0, low_open=True)
         check_number("epsilon", epsilon, low=0, low_open=True)
+        check_choice("counts", counts, COUNTS)
         self.clip, self.epsilon, self.update_stats = float(clip), float(epsilon), bool(update)
+        self.counts, self.done_key = counts, done_key
+        self.skip_reset_count = False  # set by skip_next_reset_count, cleared by the next reset
         shape = torch.Size(shape)
         # float64 statistics, as SB3's RunningMeanStd; the count starts at 1e-4 as SB3's does
         self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
@@ -71,13 +89,20 @@ class RunningObsNorm(Transform):
         """A transform for another env (evaluation) that normalizes with these very statistics tensors and
         never updates them."""
         twin = RunningObsNorm(self.mean.shape, clip=self.clip, epsilon=self.epsilon, update=False,
-                              in_keys=self.in_keys)
+                              in_keys=self.in_keys, counts=self.counts, done_key=self.done_key)
         twin.mean, twin.var, twin.count = self.mean, self.var, self.count  # shared, not copied
         return twin
 
+    def skip_next_reset_count(self) -> None:
+        """With ``counts="policy"``: the next reset counts no observation. For a resumed run whose env's first
+        reset returns the saved observation (counted when it first came) through this transform."""
+        self.skip_reset_count = True
+
     def update(self, obs: torch.Tensor) -> None:
-        """Eqs. (1)–(2): merge the rows of ``obs`` (``[..., *shape]``) into (mean, var, count)."""
-        update_moments_(self.mean, self.var, self.count, obs.reshape(-1, *self.mean.shape).to(torch.float64))
+        """Eqs. (1)–(2): merge the rows of ``obs`` (``[..., *shape]``) into (mean, var, count); none: no-op."""
+        rows = obs.reshape(-1, *self.mean.shape)
+        if rows.shape[0]:
+            update_moments_(self.mean, self.var, self.count, rows.to(torch.float64))
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         """Eq. (3), in the observation's dtype."""
@@ -87,17 +112,30 @@ class RunningObsNorm(Transform):
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
         return self.normalize(obs)
 
+    def _rows(self, obs: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
+        rows = obs.reshape(-1, *self.mean.shape)
+        return rows if keep is None else rows[keep.reshape(-1)]
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        keep = None  # "step": every row; "policy": the rows whose episode goes on
+        if self.update_stats and self.counts == "policy":
+            keep = ~next_tensordict.get(self.done_key)
         for key in self.in_keys:
             obs = next_tensordict.get(key)
             if self.update_stats:
-                self.update(obs)
+                self.update(self._rows(obs, keep))
             next_tensordict.set(key, self.normalize(obs))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        for key in self.in_keys:  # normalized, not counted (see the module docstring)
-            tensordict_reset.set(key, self.normalize(tensordict_reset.get(key)))
+        count = self.update_stats and self.counts == "policy" and not self.skip_reset_count
+        self.skip_reset_count = False
+        mask = None if tensordict is None else tensordict.get("_reset", None)  # None: every env was reset
+        for key in self.in_keys:  # "step": normalized, not counted; "policy": the reset rows counted first
+            obs = tensordict_reset.get(key)
+            if count:
+                self.update(self._rows(obs, mask))
+            tensordict_reset.set(key, self.normalize(obs))
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:

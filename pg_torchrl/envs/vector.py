@@ -135,24 +135,25 @@ class VectorGymEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None and self._restore is not None:
-            obs = self._load_run_state(self._restore)
+        zeros = np.zeros(self.batch_size[0], dtype=bool)
+        if mask is None and self._restore is not None:  # no row starts an episode: they go on
+            obs, fresh = self._load_run_state(self._restore), zeros
         elif mask is None or self._seed is not None:
             obs, _ = self.vec_env.reset(seed=self._seed)
+            fresh = ~zeros
             self._seed = None
             self._return[:] = 0.0
             self._length[:] = 0
         else:
-            mask = mask.reshape(-1).cpu().numpy()
+            fresh = mask = mask.reshape(-1).cpu().numpy()
             obs, _ = self.vec_env.reset(options={"reset_mask": mask})
             self._return[mask] = 0.0
             self._length[mask] = 0
         _check(self, obs, None)
         self._last_obs = obs
         out = np.asarray(obs, dtype=np.float32)
-        for twin in self._pipeline:  # the transforms' reset: normalized, not counted
-            out = twin.reset(out)
-        zeros = np.zeros(self.batch_size[0], dtype=bool)
+        for twin in self._pipeline:  # the transforms' reset (observation statistics: the fresh rows, if any)
+            out = twin.reset(out, fresh)
         return TensorDict({"observation": self._obs(out), **_flags(zeros, zeros), **self._episode_stats()},
                           batch_size=self.batch_size, device=self.device)
 
