@@ -9,19 +9,20 @@
 # ent_coef 0; vf_coef 0.5 on CleanRL's 0.5·mean((V − R)²) -> loss.critic_coeff 0.25 on our mean((V − R)²);
 # max_grad_norm 0.5; one Adam, eps 1e-5, over both networks (ours too: one parameter group at the same rate).
 # Wrappers: ClipAction -> model.continuous_distribution: normal_clipped (the sample's log-prob trained);
-# NormalizeObservation + clip ±10 -> env.running_obs_norm (clip 10); NormalizeReward(γ) + clip ±10 ->
-# env.normalize_reward (the same return-based rule, clip 10).
+# NormalizeObservation + clip ±10 -> env.running_obs_norm (clip 10), counting what the wrapper counts on
+# one env (every step's observation and every reset's) -> env.obs_norm_counts: all; NormalizeReward(γ) +
+# clip ±10 -> env.normalize_reward (the same return-based rule, clip 10).
 # Agent: two 64-64 tanh MLPs, orthogonal init (gain √2 hidden, 0.01 policy mean, 1 value) -> model.init:
 # orthogonal; a state-independent log-std initialized at 0 -> model.init_log_std 0.
 # Left different: CleanRL ends the GAE recursion at a time-limit truncation as at a termination (no bootstrap
-# from V(s_T)); ours bootstraps truncated episodes. Its running obs statistics count the reset observation,
-# ours the terminal one (pg_torchrl/envs/obs_norm.py).
+# from V(s_T)); ours bootstraps truncated episodes.
 algorithm: ppo
 seed: 0
 env:
   id: Hopper-v5
   num_envs: 1
   running_obs_norm: true
+  obs_norm_counts: all
   normalize_reward: true
 collector:
   frames_per_batch: 2048

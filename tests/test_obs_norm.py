@@ -134,6 +134,36 @@ def test_counts_policy_is_sb3s_rule_over_episodes(fused, envs):
         np.testing.assert_allclose(ours, np.stack(theirs), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "transform"])
+def test_counts_all_is_gymnasiums_normalize_observation_on_one_env(fused):
+    """``counts="all"`` counts every observation the env returns, the terminal and the reset ones: gymnasium's
+    ``NormalizeObservation`` on one env (CleanRL's wrapper), in its order, with the same statistics."""
+    from gymnasium.wrappers import NormalizeObservation
+    from torchrl.envs import TransformedEnv
+
+    steps = 60
+    obs = np.random.default_rng(4).normal([5.0, -3.0, 0.0, 100.0], [0.5, 2.0, 10.0, 30.0],
+                                          size=(2 * steps + 2, 1, D)).astype(np.float32)
+    vec, fns = _episodic_vector(obs, period=5)
+    wrapped = NormalizeObservation(fns[0]())
+    theirs, terminal = [wrapped.reset()[0]], []
+    for _ in range(steps):
+        o, _, term, _, _ = wrapped.step(0)
+        if term:
+            terminal.append(o)
+            o = wrapped.reset()[0]
+        theirs.append(o)
+    norm = RunningObsNorm((D,), counts="all")
+    env = VectorGymEnv(vec, transforms=[norm]) if fused else TransformedEnv(VectorGymEnv(vec), norm)
+    rollout = env.rollout(steps, break_when_any_done=False)[0]
+    done = rollout["next", "done"].reshape(-1)
+    assert done.sum() >= 10
+    np.testing.assert_allclose(rollout["observation"].numpy(), np.stack(theirs[:steps]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(rollout["next", "observation"][done].numpy(), np.stack(terminal), rtol=1e-5, atol=1e-5)
+    assert float(norm.count) == pytest.approx(wrapped.obs_rms.count, rel=1e-12)
+    np.testing.assert_allclose(norm.var.numpy(), wrapped.obs_rms.var, rtol=1e-6)
+
+
 def test_counts_policy_skips_the_restored_reset_on_the_transform_path():
     """Over a VectorGymEnv restored from its run state, the transform's first reset counts no row after
     ``skip_next_reset_count``: the statistics continue as the uninterrupted env's."""
@@ -185,7 +215,7 @@ def test_config_keys():
         check_resume(saved, new, 0)
     with pytest.raises(ConfigError, match=r"env\.obs_norm_counts='policy': expected 'step' unless env\.running_obs"):
         load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.obs_norm_counts=policy"])
-    with pytest.raises(ConfigError, match=r"env\.obs_norm_counts='reset': expected one of \('step', 'policy'\)"):
+    with pytest.raises(ConfigError, match=r"env\.obs_norm_counts='reset': expected one of \('step', 'policy', 'all'\)"):
         load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.running_obs_norm=true",
                                                    "env.obs_norm_counts=reset"])
     policy = load_config(CONFIGS / "ppo_pendulum.yaml", ["env.normalize_obs=false", "env.running_obs_norm=true",

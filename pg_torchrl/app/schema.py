@@ -50,7 +50,7 @@ class EnvConfig:
     normalize_obs: bool = False  # ObservationNorm fitted on random-policy steps, shared with evaluation
     running_obs_norm: bool = False  # running mean/std of the training observations (SB3's VecNormalize; obs_norm.py)
     # which observations env.running_obs_norm counts: step (each step's, the terminal one included) | policy
-    # (those the policy acts on: each reset one, no terminal one; SB3's rule)
+    # (those the policy acts on: each reset one, no terminal one; SB3's rule) | all (steps' and resets')
     obs_norm_counts: str = ctor("pg_torchrl.envs:RunningObsNorm", "counts")
     shaping: str = "none"  # potential-based reward shaping for training: none | height | energy (MountainCar)
     # Φ = shaping_scale · potential; γ is the estimator's

@@ -210,7 +210,7 @@ class _RunningObsNorm(_Views):
         t = self.t
         mean, var, count = self.views()
         x = obs.astype(np.float64)
-        if t.update_stats and t.counts == "policy" and not t.skip_reset_count and fresh.any():
+        if t.update_stats and t.counts != "step" and not t.skip_reset_count and fresh.any():
             update_moments_np_(mean, var, count, x.reshape(-1, *mean.shape)[fresh])  # the reset rows counted
         t.skip_reset_count = False
         return self._normalize(x, mean, var)  # "step": normalized, not counted

@@ -17,9 +17,11 @@ Which observations they count is ``counts``:
 - ``"policy"``: every observation the policy acts on, SB3's ``VecNormalize`` rule: each episode's first one
   (counted at its reset: the rows of the reset mask) and the later ones but not its terminal one (a done
   row of a step is not counted).
+- ``"all"``: every observation the env returns, from its steps and its resets (gymnasium's
+  ``NormalizeObservation`` on one env, as CleanRL uses it).
 
-With one env both rules merge the same rows one at a time, in the same order, as SB3 does with ``"policy"``;
-with several SB3 merges a step's rows and the done envs' reset rows in one update, here in two (the step's,
+With one env, ``"policy"`` merges the same rows one at a time, in the same order, as SB3 does; with several, SB3
+merges a step's rows and the done envs' reset rows in one update, here in two (the step's,
 then the reset's), so its float64 sums differ in rounding. A resumed run never counts an observation twice: the
 first reset of a restored env returns the saved observation, which was counted where it first came
 (:class:`~pg_torchrl.envs.VectorGymEnv` counts no row at that reset; over another env
@@ -43,7 +45,7 @@ from pg_torchrl.envs.running_stats import update_moments_
 
 __all__ = ["RunningObsNorm", "COUNTS"]
 
-COUNTS = ("step", "policy")  # which observations eqs. (1)–(2) count (the module docstring)
+COUNTS = ("step", "policy", "all")  # which observations eqs. (1)–(2) count (the module docstring)
 
 
 class RunningObsNorm(Transform):
@@ -55,8 +57,8 @@ class RunningObsNorm(Transform):
         epsilon: ``ε`` (default 1e-8, SB3's).
         update: whether steps update the statistics (the training env: True; see :meth:`frozen`).
         in_keys: the observation keys normalized (default ``["observation"]``).
-        counts: which observations update the statistics: ``"step"`` (default) or ``"policy"`` (SB3's rule;
-            the module docstring).
+        counts: which observations update the statistics: ``"step"`` (default), ``"policy"`` (SB3's rule) or
+            ``"all"`` (the module docstring).
         done_key: the step's done flag (``counts="policy"`` leaves its rows out).
     """
 
@@ -94,8 +96,8 @@ class RunningObsNorm(Transform):
         return twin
 
     def skip_next_reset_count(self) -> None:
-        """With ``counts="policy"``: the next reset counts no observation. For a resumed run whose env's first
-        reset returns the saved observation (counted when it first came) through this transform."""
+        """With ``counts="policy"`` or ``"all"``: the next reset counts no observation. For a resumed run whose
+        env's first reset returns the saved observation (counted when it first came) through this transform."""
         self.skip_reset_count = True
 
     def update(self, obs: torch.Tensor) -> None:
@@ -128,10 +130,10 @@ class RunningObsNorm(Transform):
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        count = self.update_stats and self.counts == "policy" and not self.skip_reset_count
+        count = self.update_stats and self.counts != "step" and not self.skip_reset_count
         self.skip_reset_count = False
         mask = None if tensordict is None else tensordict.get("_reset", None)  # None: every env was reset
-        for key in self.in_keys:  # "step": normalized, not counted; "policy": the reset rows counted first
+        for key in self.in_keys:  # "step": normalized, not counted; otherwise the reset rows counted first
             obs = tensordict_reset.get(key)
             if count:
                 self.update(self._rows(obs, mask))
