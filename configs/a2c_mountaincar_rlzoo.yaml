@@ -4,12 +4,15 @@
 # α 0.99 ε 1e-5, vf_coef 0.5, max_grad_norm 0.5, 64×64 tanh, orthogonal init). Unshaped rewards: the shaped
 # configs/a2c_mountaincar.yaml is tutorial 3's. Seed 0: −108.8 after 1e6 steps, ≥ −110 first at 440k (with
 # env.normalize_obs, statistics fitted once on random-policy steps, instead: −124.1, never).
+# env.obs_norm_counts stays step (each step's observation counted, the terminal one included), the count
+# the figures here were measured with; VecNormalize's is policy (the MuJoCo configs).
 algorithm: a2c
 seed: 0
 env:
   id: MountainCar-v0
   num_envs: 16
   running_obs_norm: true
+  obs_norm_counts: step
   normalize_reward: true
 collector:
   frames_per_batch: 80

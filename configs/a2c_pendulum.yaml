@@ -3,12 +3,15 @@
 # (new noise once per rollout), log_std_init −2, PyTorch's init (ortho_init=False), VecNormalize (running
 # observation and return-based reward normalization, clip 10), 1e6 steps; a Normal policy whose
 # actions reach the env clipped, the learning rate annealed linearly (lin_7e-4).
+# env.obs_norm_counts stays step (each step's observation counted, the terminal one included), the count
+# the figures here were measured with; VecNormalize's is policy (the MuJoCo configs).
 algorithm: a2c
 seed: 0
 env:
   id: Pendulum-v1
   num_envs: 8
   running_obs_norm: true
+  obs_norm_counts: step
   normalize_reward: true
 collector:
   frames_per_batch: 64

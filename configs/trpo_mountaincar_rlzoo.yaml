@@ -5,12 +5,15 @@
 # minibatches) and SB3's policy defaults (64×64 tanh, orthogonal init). Unshaped rewards: the shaped
 # configs/trpo_mountaincar.yaml is tutorial 3's. Seed 0: −105.5 after 100k steps (with env.normalize_obs
 # instead: −111.1).
+# env.obs_norm_counts stays step (each step's observation counted, the terminal one included), the count
+# the figures here were measured with; VecNormalize's is policy (the MuJoCo configs).
 algorithm: trpo
 seed: 0
 env:
   id: MountainCar-v0
   num_envs: 2
   running_obs_norm: true
+  obs_norm_counts: step
   normalize_reward: true
 collector:
   frames_per_batch: 2048

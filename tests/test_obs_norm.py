@@ -164,6 +164,51 @@ def test_counts_all_is_gymnasiums_normalize_observation_on_one_env(fused):
     np.testing.assert_allclose(norm.var.numpy(), wrapped.obs_rms.var, rtol=1e-6)
 
 
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "transform"])
+@pytest.mark.parametrize("counts", ["step", "policy", "all"])
+def test_each_count_rule_merges_exactly_its_rows_with_several_envs(counts, fused):
+    """Three envs ending episodes at different steps (partial resets): the statistics are those of exactly the
+    rows the rule names, computed directly from the stream (each env's k-th call returns obs[k, i]); env 0's
+    last step ends an episode."""
+    from torchrl.envs import TransformedEnv
+
+    steps, period, envs = 40, 4, 3
+    obs = np.random.default_rng(5).normal(
+        [5.0, -3.0, 0.0, 100.0], [0.5, 2.0, 10.0, 30.0], size=(2 * steps + 2, envs, D)).astype(np.float32)
+    vec, _ = _episodic_vector(obs, period)
+    norm = RunningObsNorm((D,), counts=counts)
+    env = VectorGymEnv(vec, transforms=[norm]) if fused else TransformedEnv(VectorGymEnv(vec), norm)
+    env.rollout(steps, break_when_any_done=False)
+    rows = []
+    for i in range(envs):  # replay env i's calls: a reset, then steps, each terminal one followed by a reset
+        k, resets, terminal, stepped = 0, {0}, set(), set()
+        for t in range(steps):
+            k += 1
+            stepped.add(k)
+            if k % (period + i) == 0:
+                terminal.add(k)
+                if t < steps - 1:  # the rollout's last step is a plain step: no reset after it
+                    k += 1
+                    resets.add(k)
+        keep = {"step": stepped, "policy": (stepped - terminal) | resets, "all": stepped | resets}[counts]
+        rows += [obs[j, i] for j in sorted(keep)]
+    x, n0 = np.stack(rows).astype(np.float64), 1e-4
+    assert len(terminal) >= 7 and float(norm.count) == pytest.approx(len(x) + n0, rel=1e-12)
+    mean = len(x) * x.mean(0) / (len(x) + n0)
+    var = (n0 + len(x) * x.var(0) + x.mean(0) ** 2 * n0 * len(x) / (len(x) + n0)) / (len(x) + n0)
+    np.testing.assert_allclose(norm.mean.numpy(), mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(norm.var.numpy(), var, rtol=1e-9)
+
+
+def test_counts_policy_names_a_done_flag_that_does_not_match_the_rows():
+    norm = RunningObsNorm((D,), counts="policy")
+    nxt = TensorDict({"observation": torch.zeros(B, D), "done": torch.zeros(B + 1, 1, dtype=torch.bool)}, [])
+    with pytest.raises(ValueError, match=r"'done' has one flag per observation row expected, got shape \(4, 1\)"):
+        norm._step(TensorDict({}, []), nxt)
+    with pytest.raises(KeyError, match=r"reads the step's done flag 'done', which the step did not write"):
+        norm._step(TensorDict({}, [B]), TensorDict({"observation": torch.zeros(B, D)}, [B]))
+
+
 def test_counts_policy_skips_the_restored_reset_on_the_transform_path():
     """Over a VectorGymEnv restored from its run state, the transform's first reset counts no row after
     ``skip_next_reset_count``: the statistics continue as the uninterrupted env's."""
@@ -242,8 +287,8 @@ def _own_pendulum(num_envs, seed):
     return VectorGymEnv(make_vector_env("Pendulum-v1", num_envs))  # the trainer wraps it with the transforms
 
 
-@pytest.mark.parametrize("counts,own", [("step", False), ("policy", False), ("policy", True)],
-                         ids=["step", "policy", "policy-transform"])
+@pytest.mark.parametrize("counts,own", [("step", False), ("policy", False), ("all", False), ("policy", True)],
+                         ids=["step", "policy", "all", "policy-transform"])
 def test_resume_is_exact_with_running_observation_normalization(tmp_path, counts, own):
     """Also with the normalization as a TorchRL transform over an own VectorGymEnv (``own``): the restored
     env's first reset is not counted there either (the checkpoint's ``skip_next_reset_count``)."""

@@ -236,9 +236,9 @@ def can_fuse(transform: Transform) -> bool:
     kind = type(transform)
     if kind not in _TWINS:
         return False
-    if kind in (RunningObsNorm, ObservationNorm):
+    if kind in (RunningObsNorm, ObservationNorm):  # (the twin reads the step's "done")
         return list(transform.in_keys) == ["observation"] and list(transform.out_keys) == ["observation"] \
-            and (kind is RunningObsNorm or transform.initialized)
+            and (transform.initialized if kind is ObservationNorm else transform.done_key == "done")
     if kind is PotentialShaping:
         return transform.observation_key == "observation" and transform.reward_key == "reward"
     return transform.reward_key == "reward" and transform.done_key == "done"

@@ -1,8 +1,8 @@
 """Running observation normalization (the observation half of Stable-Baselines3's ``VecNormalize``) as a
 TorchRL ``Transform``.
 
-Over every observation the training env returns from a step it keeps the running per-coordinate mean and
-variance (Chan et al.'s parallel update, :mod:`~pg_torchrl.envs.running_stats`; the count starts at ε_count = 1e-4 with
+Over the training env's observations (which ones: ``counts``, below) it keeps the running per-coordinate mean
+and variance (Chan et al.'s parallel update, :mod:`~pg_torchrl.envs.running_stats`; the count starts at ε_count = 1e-4 with
 mean 0 and variance 1), and it hands the policy and the critic
 
     (1) μ ← μ + δ·n/(N+n),   δ = x̄ − μ                       (x̄, s²: mean and variance of the n new rows)
@@ -20,10 +20,16 @@ Which observations they count is ``counts``:
 - ``"all"``: every observation the env returns, from its steps and its resets (gymnasium's
   ``NormalizeObservation`` on one env, as CleanRL uses it).
 
-With one env, ``"policy"`` merges the same rows one at a time, in the same order, as SB3 does; with several, SB3
-merges a step's rows and the done envs' reset rows in one update, here in two (the step's,
-then the reset's), so its float64 sums differ in rounding. A resumed run never counts an observation twice: the
-first reset of a restored env returns the saved observation, which was counted where it first came
+``"policy"`` counts SB3's rows, in an order one step apart: SB3 merges a step's observations, the done envs'
+reset ones in their place, in one update, and then normalizes them and the terminal ones; here the step's rows
+are counted and normalized (terminal ones included) before the reset counts the reset rows. With one env the
+observations the policy acts on are SB3's (the same one-row merges in the same order) and only each terminal
+observation (the bootstrap of a truncated episode) is normalized by statistics one row behind SB3's; with
+several, so are the step's observations on a step where an env is done. The gap falls as 1/N.
+
+The rows of the reset mask are the root ``"_reset"`` entry's (one flag per observation row, as the done flag
+``counts="policy"`` reads); other layouts raise naming the key. A resumed run never counts an observation
+twice: the first reset of a restored env returns the saved observation, which was counted where it first came
 (:class:`~pg_torchrl.envs.VectorGymEnv` counts no row at that reset; over another env
 :meth:`RunningObsNorm.skip_next_reset_count` does it, which the trainer calls when it restores the envs).
 
@@ -114,18 +120,27 @@ class RunningObsNorm(Transform):
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
         return self.normalize(obs)
 
-    def _rows(self, obs: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
+    def _rows(self, obs: torch.Tensor, keep: torch.Tensor | None, key) -> torch.Tensor:
         rows = obs.reshape(-1, *self.mean.shape)
-        return rows if keep is None else rows[keep.reshape(-1)]
+        if keep is None:
+            return rows
+        if keep.numel() != rows.shape[0]:
+            raise ValueError(f"RunningObsNorm(counts={self.counts!r}): {key!r} has one flag per observation row "
+                             f"expected, got shape {tuple(keep.shape)} for {rows.shape[0]} rows of {self.in_keys}")
+        return rows[keep.reshape(-1)]
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         keep = None  # "step": every row; "policy": the rows whose episode goes on
         if self.update_stats and self.counts == "policy":
-            keep = ~next_tensordict.get(self.done_key)
+            done = next_tensordict.get(self.done_key, None)
+            if done is None:
+                raise KeyError(f"RunningObsNorm(counts='policy') reads the step's done flag {self.done_key!r}, "
+                               f"which the step did not write (done_key=...; its keys: {list(next_tensordict.keys())})")
+            keep = ~done
         for key in self.in_keys:
             obs = next_tensordict.get(key)
             if self.update_stats:
-                self.update(self._rows(obs, keep))
+                self.update(self._rows(obs, keep, self.done_key))
             next_tensordict.set(key, self.normalize(obs))
         return next_tensordict
 
@@ -136,7 +151,7 @@ class RunningObsNorm(Transform):
         for key in self.in_keys:  # "step": normalized, not counted; otherwise the reset rows counted first
             obs = tensordict_reset.get(key)
             if count:
-                self.update(self._rows(obs, mask))
+                self.update(self._rows(obs, mask, "_reset"))
             tensordict_reset.set(key, self.normalize(obs))
         return tensordict_reset
 
