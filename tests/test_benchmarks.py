@@ -346,6 +346,46 @@ def test_the_speed_suite_covers_every_cartpole_and_mujoco_cell_in_alternating_ro
     assert runners_of(CELLS_BY_NAME["reinforce/CartPole-v1"], ["sb3"], 1) == ["pg_torchrl"]
 
 
+MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason=install_hint("mujoco", "mujoco"))
+
+
+@MUJOCO
+@pytest.mark.parametrize("rule", ["step", "policy", "all"])
+def test_obs_counts_shadow_holds_the_rows_the_runs_statistics_count(tmp_path, rule):
+    """The shadow's rows of the run's own rule are the rows its statistics merged: the same count and moments."""
+    import numpy as np
+    import torch
+
+    from benchmarks.obs_counts import Shadow
+    from pg_torchrl.app.config import load_config
+    from pg_torchrl.app.trainer import Trainer
+
+    cfg = load_config(ROOT / "configs" / "trpo_hopper.yaml", [
+        f"env.obs_norm_counts={rule}", "collector.total_frames=4096", f"logger.run_dir={tmp_path}",
+        "logger.backend=none", "logger.progress=false", "eval.interval=0", "eval.episodes=1"])
+    trainer = Trainer(cfg)
+    shadow = Shadow(trainer.vector_env)
+    trainer.train()
+    x, norm = shadow.counted(rule), trainer.parts.obs_norm
+    assert len(shadow.rows["terminal"]) and sum(map(len, shadow.rows["terminal"])) > 20  # Hopper falls early on
+    assert float(norm.count) == pytest.approx(len(x) + 1e-4, rel=1e-12)
+    torch.testing.assert_close(norm.mean, torch.from_numpy(x.mean(0) * len(x) / (len(x) + 1e-4)), rtol=1e-6,
+                               atol=1e-6)
+    assert len({len(shadow.counted(r)) for r in ("step", "policy", "all")}) == 3
+
+
+def test_obs_counts_main_prints_the_quarters_and_the_ratios(tmp_path, capsys):
+    from benchmarks.obs_counts import main
+
+    pytest.importorskip("mujoco", reason=install_hint("mujoco", "mujoco"))
+    main([str(ROOT / "configs" / "trpo_hopper.yaml"), "--frames", "8192", "--run-dir", str(tmp_path)])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if re.match(r"\| \d+ \| \d+ \|", line)]
+    assert [int(r.split("|")[1]) for r in rows] == [2048, 4096, 6144, 8192]
+    assert all(r.split("|")[4].strip() == "0.0000, 0.0000" for r in rows)  # policy against itself
+    assert "rows counted: {'step': 8192, 'policy': 8194," in out and "its rule: policy" in out
+
+
 def test_diagnose_summary_reads_the_runs_logs(tmp_path):
     """σ̄ from the logged Gaussian entropy, the logged diagnostics averaged by thirds of the run, the
     evaluation curve as logged."""
