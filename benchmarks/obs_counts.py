@@ -29,7 +29,7 @@ class Shadow:
     """The raw rows of each rule, taken from ``env``'s step and reset (instance attributes over its methods)."""
 
     def __init__(self, env, on_step=lambda frames: None):
-        self.rows = {"stepped": [], "terminal": [], "reset": []}
+        self.rows = {"stepped": [], "continuing": [], "reset": []}  # continuing: a step's rows but the done ones
         self.frames = 0
         step, reset = env._step, env._reset
 
@@ -38,7 +38,7 @@ class Shadow:
             raw = np.asarray(env._last_obs, dtype=np.float32)  # the step's raw observations
             done = out.get("done").reshape(-1).numpy()
             self.rows["stepped"].append(raw.copy())
-            self.rows["terminal"].append(raw[done].copy())
+            self.rows["continuing"].append(raw[~done])
             self.frames += len(raw)
             on_step(self.frames)
             return out
@@ -55,18 +55,12 @@ class Shadow:
         env._step, env._reset = shadow_step, shadow_reset
 
     def counted(self, rule: str) -> np.ndarray:
-        stepped, terminal, reset = (np.concatenate(self.rows[k]).astype(np.float64) for k in
-                                    ("stepped", "terminal", "reset"))
-        if rule == "step":
-            return stepped
-        if rule == "all":
-            return np.concatenate([stepped, reset])
-        # policy: the stepped rows but the terminal ones (removed as a multiset: rows are float vectors)
-        keep = np.ones(len(stepped), dtype=bool)
-        index = {row.tobytes(): i for i, row in enumerate(stepped)} if len(terminal) else {}
-        for row in terminal:
-            keep[index[row.tobytes()]] = False
-        return np.concatenate([stepped[keep], reset])
+        parts = {"step": ("stepped",), "policy": ("continuing", "reset"), "all": ("stepped", "reset")}[rule]
+        return np.concatenate([row for k in parts for row in self.rows[k]]).astype(np.float64)
+
+    def episodes(self) -> int:
+        """The episodes ended so far (the done rows of the steps)."""
+        return sum(map(len, self.rows["stepped"])) - sum(map(len, self.rows["continuing"]))
 
 
 def compare(shadow: Shadow) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -106,8 +100,7 @@ def main(argv: list[str] | None = None) -> None:
             return
         cmp = compare(shadow)
         cells = [f"{np.abs(cmp[r][0] - 1).max():.4f}, {np.abs(cmp[r][1]).max():.4f}" for r in RULES]
-        episodes = sum(len(t) for t in shadow.rows["terminal"])
-        print(f"| {batch_frames} | {episodes} | " + " | ".join(cells) + " |", flush=True)
+        print(f"| {batch_frames} | {shadow.episodes()} | " + " | ".join(cells) + " |", flush=True)
 
     shadow = Shadow(trainer.vector_env, report)
     trainer.train()

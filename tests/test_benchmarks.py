@@ -367,7 +367,7 @@ def test_obs_counts_shadow_holds_the_rows_the_runs_statistics_count(tmp_path, ru
     shadow = Shadow(trainer.vector_env)
     trainer.train()
     x, norm = shadow.counted(rule), trainer.parts.obs_norm
-    assert len(shadow.rows["terminal"]) and sum(map(len, shadow.rows["terminal"])) > 20  # Hopper falls early on
+    assert shadow.episodes() > 20  # Hopper falls early on
     assert float(norm.count) == pytest.approx(len(x) + 1e-4, rel=1e-12)
     torch.testing.assert_close(norm.mean, torch.from_numpy(x.mean(0) * len(x) / (len(x) + 1e-4)), rtol=1e-6,
                                atol=1e-6)

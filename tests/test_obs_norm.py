@@ -203,7 +203,7 @@ def test_each_count_rule_merges_exactly_its_rows_with_several_envs(counts, fused
 def test_counts_policy_names_a_done_flag_that_does_not_match_the_rows():
     norm = RunningObsNorm((D,), counts="policy")
     nxt = TensorDict({"observation": torch.zeros(B, D), "done": torch.zeros(B + 1, 1, dtype=torch.bool)}, [])
-    with pytest.raises(ValueError, match=r"'done' has one flag per observation row expected, got shape \(4, 1\)"):
+    with pytest.raises(ValueError, match=r"needs one 'done' flag per observation row: got shape \(4, 1\) for 3 rows"):
         norm._step(TensorDict({}, []), nxt)
     with pytest.raises(KeyError, match=r"reads the step's done flag 'done', which the step did not write"):
         norm._step(TensorDict({}, [B]), TensorDict({"observation": torch.zeros(B, D)}, [B]))

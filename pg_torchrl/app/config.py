@@ -198,13 +198,14 @@ def from_dict(data: dict) -> TrainConfig:
 # What a resumed run cannot change: the networks the checkpoint holds (their kind, shape and inputs), what they
 # were trained on, and the rollout shape the collector, the carried episodes and the schedules were built for.
 RESUME_FIXED = ("algorithm", "env.id", "env.num_envs", "env.normalize_obs", "env.running_obs_norm",
-                "env.obs_norm_counts", "env.normalize_reward", "collector.frames_per_batch", "collector.num_workers", "model.")
+                "env.obs_norm_counts", "env.normalize_reward", "collector.frames_per_batch", "collector.num_workers",
+                "model.")
 
 
 def check_resume(saved: TrainConfig, new: TrainConfig, frames: int) -> None:
     """Refuse resume overrides that the checkpoint cannot continue: a change of ``algorithm``, ``env.id``,
-    ``env.num_envs``, ``env.normalize_obs``, ``env.running_obs_norm``, ``env.obs_norm_counts``, ``env.normalize_reward``,
-    ``collector.frames_per_batch``, ``collector.num_workers`` or any ``model.*`` key, or a
+    ``env.num_envs``, ``env.normalize_obs``, ``env.running_obs_norm``, ``env.obs_norm_counts``,
+    ``env.normalize_reward``, ``collector.frames_per_batch``, ``collector.num_workers`` or any ``model.*`` key, or a
     ``collector.total_frames`` below the ``frames`` the checkpoint has already trained (equal: the run just
     ends). Raises :class:`ConfigError` naming the keys with their saved and new values."""
     changed = [k for k in config_differences(saved, new)

@@ -2,8 +2,8 @@
 TorchRL ``Transform``.
 
 Over the training env's observations (which ones: ``counts``, below) it keeps the running per-coordinate mean
-and variance (Chan et al.'s parallel update, :mod:`~pg_torchrl.envs.running_stats`; the count starts at ε_count = 1e-4 with
-mean 0 and variance 1), and it hands the policy and the critic
+and variance (Chan et al.'s parallel update, :mod:`~pg_torchrl.envs.running_stats`; the count starts at
+ε_count = 1e-4 with mean 0 and variance 1), and it hands the policy and the critic
 
     (1) μ ← μ + δ·n/(N+n),   δ = x̄ − μ                       (x̄, s²: mean and variance of the n new rows)
     (2) σ² ← (σ²·N + s²·n + δ²·N·n/(N+n)) / (N+n),   N ← N + n
@@ -125,8 +125,8 @@ class RunningObsNorm(Transform):
         if keep is None:
             return rows
         if keep.numel() != rows.shape[0]:
-            raise ValueError(f"RunningObsNorm(counts={self.counts!r}): {key!r} has one flag per observation row "
-                             f"expected, got shape {tuple(keep.shape)} for {rows.shape[0]} rows of {self.in_keys}")
+            raise ValueError(f"RunningObsNorm(counts={self.counts!r}) needs one {key!r} flag per observation row: "
+                             f"got shape {tuple(keep.shape)} for {rows.shape[0]} rows of {self.in_keys}")
         return rows[keep.reshape(-1)]
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -134,8 +134,8 @@ class RunningObsNorm(Transform):
         if self.update_stats and self.counts == "policy":
             done = next_tensordict.get(self.done_key, None)
             if done is None:
-                raise KeyError(f"RunningObsNorm(counts='policy') reads the step's done flag {self.done_key!r}, "
-                               f"which the step did not write (done_key=...; its keys: {list(next_tensordict.keys())})")
+                raise KeyError(f"RunningObsNorm(counts='policy') reads the step's done flag {self.done_key!r}, which "
+                               f"the step did not write (its keys: {list(next_tensordict.keys())}; set done_key)")
             keep = ~done
         for key in self.in_keys:
             obs = next_tensordict.get(key)
